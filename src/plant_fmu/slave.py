@@ -1,0 +1,79 @@
+"""Quadrotor FMU: thin FMI adapter over :class:`plant_fmu.plant.PlantCore`."""
+from __future__ import annotations
+
+import math
+from dataclasses import fields
+
+from fmi_support.slave_base import ProjectSlave, SlaveError
+from plant_fmu.params import (INPUT_DESCRIPTIONS, INPUT_NAMES, INPUT_UNITS, PARAM_DESCRIPTIONS,
+                              PARAM_UNITS, STATE_DESCRIPTIONS, STATE_NAMES, STATE_UNITS,
+                              QuadrotorParams, TABLE4)
+from plant_fmu.plant import EndReason, PlantConfig, PlantCore
+
+
+class Quadrotor(ProjectSlave):
+    """Quadrotor rigid-body plant, eqs. (1)-(4) (Table 4), RK4 sub-stepped."""
+
+    description = ("Quadrotor rigid-body plant of Nasri et al., eqs. (1)-(4), Table 4 parameters, "
+                   "fixed-step RK4 sub-stepping inside the communication step; ZYX Euler angles, "
+                   "earth frame z up. Discards a step that leaves phi, theta in (-pi/2, pi/2).")
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        for name, unit, desc in zip(STATE_NAMES, STATE_UNITS, STATE_DESCRIPTIONS):
+            self.real(name, "output", unit=unit, description=desc)
+        for name, unit, desc in zip(INPUT_NAMES, INPUT_UNITS, INPUT_DESCRIPTIONS):
+            start = TABLE4.m * TABLE4.g if name == "u1" else 0.0
+            self.real(name, "input", unit=unit, description=desc, start=start)
+        for f in fields(QuadrotorParams):
+            self.real(f.name, "parameter", unit=PARAM_UNITS[f.name],
+                      description=PARAM_DESCRIPTIONS[f.name], start=getattr(TABLE4, f.name),
+                      min=0.0)
+        for name, unit, desc in zip(STATE_NAMES, STATE_UNITS, STATE_DESCRIPTIONS):
+            lim = {"phi": 1.5707963267948966, "theta": 1.5707963267948966}.get(name)
+            self.real(name + "_0", "parameter", unit=unit, description="initial " + desc,
+                      start=0.0, min=-lim if lim else None, max=lim)
+        self.real("wind_x", "input", unit="m/s", description="wind (air velocity) x, earth frame")
+        self.real("wind_y", "input", unit="m/s", description="wind (air velocity) y, earth frame")
+        self.real("wind_z", "input", unit="m/s", description="wind (air velocity) z, earth frame")
+        self.integer("n_substeps", "parameter", start=4, min=1,
+                     description="RK4 sub-steps per communication step")
+        self.core: PlantCore | None = None
+
+    def on_initialize(self) -> None:
+        try:
+            params = QuadrotorParams(**{f.name: float(getattr(self, f.name)) for f in fields(QuadrotorParams)})
+        except ValueError as exc:
+            raise SlaveError(f"parameter {exc}") from exc
+        if int(self.n_substeps) < 1:
+            raise SlaveError(f"n_substeps = {self.n_substeps}: must be an integer >= 1")
+        x0 = [float(getattr(self, n + "_0")) for n in STATE_NAMES]
+        for n, v in zip(STATE_NAMES, x0):
+            if not math.isfinite(v):
+                raise SlaveError(f"{n}_0 = {v}: must be finite")
+        try:
+            self.core = PlantCore(params, x0, PlantConfig(n_substeps=int(self.n_substeps)))
+        except ValueError as exc:
+            raise SlaveError(str(exc)) from exc
+        self._publish()
+
+    def _publish(self) -> None:
+        for name, v in zip(STATE_NAMES, self.core.state):
+            setattr(self, name, v)
+
+    def on_step(self, t_s: float, h_s: float) -> bool:
+        reason = self.core.step((self.u1, self.u2, self.u3, self.u4), h_s,
+                                (self.wind_x, self.wind_y, self.wind_z))
+        if reason is not EndReason.NONE:
+            self.log_discard(f"t = {t_s + h_s:.6g} s: {reason.value} ({self.core.end_detail})")
+            return False
+        self._publish()
+        return True
+
+    def get_internal_state(self) -> dict:
+        return {"state": list(self.core.state)}
+
+    def set_internal_state(self, state: dict) -> None:
+        self.core.state = tuple(float(v) for v in state["state"])
+        self.core.end_reason = EndReason.NONE
+        self._publish()
