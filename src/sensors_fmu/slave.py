@@ -1,0 +1,216 @@
+"""Sensors FMU: thin FMI adapter over :class:`sensors_fmu.core.SensorSuite`.
+
+Parameter conventions
+---------------------
+* ``noise_profile`` chooses the noise: ``"paper"`` (true variances = Table 5
+  R, white, GPS 100 Hz), ``"mems"`` (datasheet figures, Gauss-Markov GPS,
+  GPS 10 Hz) or ``"custom"``.  The ``sigma_*`` and ``gps_pos_tau_s``
+  parameters are used **only** with ``"custom"``; their start values are the
+  paper profile, so ``"custom"`` with untouched sigmas equals ``"paper"``.
+* ``gps_rate_hz = 0`` (start) means the profile's rate (paper/custom
+  100 Hz, mems 10 Hz); otherwise ``1/gps_rate_hz`` must be a multiple of
+  ``step_size_s``.
+* One fault (``fault_*``); ``fault_mode = "none"`` disables it.
+  ``fault_time_s`` is simulation time (the core counts from the start time).
+  ``fault_magnitude`` is in the faulty sensor's unit (uT, rad/s, m, m/s) for
+  ``garbage`` (half-range) and ``bias``, that unit per second for ``drift``,
+  a dimensionless std factor for ``noise``, unused otherwise.
+* Every communication step must equal ``step_size_s`` (the noise is sampled
+  on the step counter).  Step n -> n+1 measures the current inputs at step
+  index n+1; initialization measures them at step 0.
+"""
+from __future__ import annotations
+
+import math
+
+from fmi_support.slave_base import ProjectSlave, SlaveError
+from sensors_fmu.core import SensorSuite
+from sensors_fmu.faults import AXES, FAULT_MODES, SENSORS, FaultSpec
+from sensors_fmu.models import GYRO_MODELS, NOISE_PROFILES, PAPER_PROFILE, NoiseProfile
+
+INPUTS: tuple[tuple[str, str, str], ...] = (
+    ("phi", "rad", "true roll angle (ZYX Euler)"),
+    ("theta", "rad", "true pitch angle (ZYX Euler)"),
+    ("psi", "rad", "true yaw angle (ZYX Euler)"),
+    ("phi_dot", "rad/s", "true roll angle rate"),
+    ("theta_dot", "rad/s", "true pitch angle rate"),
+    ("psi_dot", "rad/s", "true yaw angle rate"),
+    ("x", "m", "true position x, earth frame"),
+    ("y", "m", "true position y, earth frame"),
+    ("z", "m", "true position z (up), earth frame"),
+    ("x_dot", "m/s", "true velocity x, earth frame"),
+    ("y_dot", "m/s", "true velocity y, earth frame"),
+    ("z_dot", "m/s", "true velocity z (up), earth frame"),
+)
+
+OUTPUTS: tuple[tuple[str, str, str], ...] = (
+    ("mag_x", "uT", "magnetometer x, body frame (m_B = R^T m_E + noise)"),
+    ("mag_y", "uT", "magnetometer y, body frame"),
+    ("mag_z", "uT", "magnetometer z, body frame"),
+    ("gyro_x", "rad/s", "gyroscope x (body rate p; phi_dot with gyro_model='euler')"),
+    ("gyro_y", "rad/s", "gyroscope y (body rate q; theta_dot with gyro_model='euler')"),
+    ("gyro_z", "rad/s", "gyroscope z (body rate r; psi_dot with gyro_model='euler')"),
+    ("gps_x", "m", "GPS position x, earth frame (held between GPS samples)"),
+    ("gps_y", "m", "GPS position y, earth frame"),
+    ("gps_z", "m", "GPS position z (up), earth frame"),
+    ("gps_vx", "m/s", "GPS velocity x, earth frame (held between GPS samples)"),
+    ("gps_vy", "m/s", "GPS velocity y, earth frame"),
+    ("gps_vz", "m/s", "GPS velocity z (up), earth frame"),
+)
+
+#: noise parameters for noise_profile="custom": (name = NoiseProfile field, unit, description)
+SIGMAS: tuple[tuple[str, str, str], ...] = (
+    ("sigma_mag_uT", "uT", "magnetometer noise std per axis (noise_profile='custom' only)"),
+    ("sigma_gyro_rad_s", "rad/s", "gyroscope noise std per axis (noise_profile='custom' only)"),
+    ("sigma_gps_pos_xy_m", "m", "GPS horizontal position error std (noise_profile='custom' only)"),
+    ("sigma_gps_pos_z_m", "m", "GPS vertical position error std (noise_profile='custom' only)"),
+    ("sigma_gps_vel_m_s", "m/s", "GPS velocity noise std per axis (noise_profile='custom' only)"),
+    ("gps_pos_tau_s", "s", "GPS position Gauss-Markov correlation time, 0 = white "
+                           "(noise_profile='custom' only)"),
+)
+
+PROFILE_CHOICES: tuple[str, ...] = tuple(NOISE_PROFILES) + ("custom",)
+
+
+class Sensors(ProjectSlave):
+    """Magnetometer, gyroscope and GPS (eqs. (24)-(28)) with seeded noise and fault injection."""
+
+    description = ("Sensors of Nasri et al. (eqs. 24-28): magnetometer m_B = R^T m_E [uT], gyroscope "
+                   "(body rates W*eta_dot by default, or the paper's Euler rates) [rad/s], GPS "
+                   "position [m] and velocity [m/s] at their own rate with a new-sample flag; "
+                   "seeded noise profiles 'paper' (Table 5 R) or 'mems'; fault injection "
+                   "(default: total gyro failure, output 0, from t = 30 s).")
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        for name, unit, desc in INPUTS:
+            self.real(name, "input", unit=unit, description=desc, start=0.0)
+        for name, unit, desc in OUTPUTS:
+            self.real(name, "output", unit=unit, description=desc, start=0.0)
+        self.boolean("gps_new", "output", description="true when a new GPS sample was taken this step")
+        self.string("noise_profile", "parameter", start="paper",
+                    description="noise profile, one of: " + ", ".join(PROFILE_CHOICES))
+        for name, unit, desc in SIGMAS:
+            self.real(name, "parameter", unit=unit, description=desc,
+                      start=getattr(PAPER_PROFILE, name), min=0.0)
+        self.string("gyro_model", "parameter", start="body",
+                    description="gyroscope model: 'body' (W(phi,theta)*eta_dot) or 'euler' (eq. 26)")
+        self.real("gps_rate_hz", "parameter", unit="Hz", start=0.0, min=0.0,
+                  description="GPS sample rate; 0 = the profile's (paper/custom 100, mems 10)")
+        self.integer("seed", "parameter", start=1, min=0, description="seed of the noise generator")
+        self.string("fault_sensor", "parameter", start="gyro",
+                    description="faulty sensor, one of: " + ", ".join(SENSORS))
+        self.string("fault_mode", "parameter", start="zero",
+                    description="fault mode, one of: " + ", ".join(FAULT_MODES))
+        self.string("fault_axes", "parameter", start="xyz",
+                    description="faulty axes: non-empty subset of 'xyz'")
+        self.real("fault_time_s", "parameter", unit="s", start=30.0, min=0.0,
+                  description="fault onset (simulation time)")
+        self.real("fault_magnitude", "parameter", start=1.0,
+                  description="garbage half-range / bias in the sensor's unit (uT, rad/s, m, m/s); "
+                              "drift rate in unit/s; noise std factor (dimensionless)")
+        self.real("fault_probability", "parameter", unit="1", start=0.1, min=0.0, max=1.0,
+                  description="intermittent: dropout probability per sample")
+        self.real("step_size_s", "parameter", unit="s", start=0.01, min=0.0,
+                  description="simulation step; every communication step must equal it")
+        self.core: SensorSuite | None = None
+        self._step = 0
+
+    # ---------------------------------------------------------------- build
+    def _build_core(self) -> SensorSuite:
+        name = self.noise_profile
+        if name not in PROFILE_CHOICES:
+            raise SlaveError(f"noise_profile = {name!r}: must be one of {PROFILE_CHOICES}")
+        if name == "custom":
+            values = {}
+            for pname, _, _ in SIGMAS:
+                v = float(getattr(self, pname))
+                if not (math.isfinite(v) and v >= 0.0):
+                    raise SlaveError(f"{pname} = {v!r}: must be finite and >= 0")
+                values[pname] = v
+            profile = NoiseProfile(**values, gps_rate_hz=PAPER_PROFILE.gps_rate_hz)
+        else:
+            profile = NOISE_PROFILES[name]
+        if self.gyro_model not in GYRO_MODELS:
+            raise SlaveError(f"gyro_model = {self.gyro_model!r}: must be one of {GYRO_MODELS}")
+        h = float(self.step_size_s)
+        if not (math.isfinite(h) and h > 0.0):
+            raise SlaveError(f"step_size_s = {h!r}: must be finite and > 0 s")
+        rate = float(self.gps_rate_hz)
+        if not (math.isfinite(rate) and rate >= 0.0):
+            raise SlaveError(f"gps_rate_hz = {rate!r}: must be 0 (profile rate) or finite and > 0 Hz")
+        seed = int(self.seed)
+        if seed < 0:
+            raise SlaveError(f"seed = {seed}: must be an integer >= 0")
+        if self.fault_sensor not in SENSORS:
+            raise SlaveError(f"fault_sensor = {self.fault_sensor!r}: must be one of {SENSORS}")
+        if self.fault_mode not in FAULT_MODES:
+            raise SlaveError(f"fault_mode = {self.fault_mode!r}: must be one of {FAULT_MODES}")
+        ax = self.fault_axes
+        if not ax or any(c not in AXES for c in ax) or len(set(ax)) != len(ax):
+            raise SlaveError(f"fault_axes = {ax!r}: must be a non-empty subset of 'xyz' without repeats")
+        t_f = float(self.fault_time_s)
+        if not (math.isfinite(t_f) and t_f >= 0.0):
+            raise SlaveError(f"fault_time_s = {t_f!r}: must be finite and >= 0 s")
+        try:
+            spec = FaultSpec(sensor=self.fault_sensor, mode=self.fault_mode, axes=ax,
+                             t_fault_s=max(0.0, t_f - self._t0_s),
+                             magnitude=float(self.fault_magnitude),
+                             probability=float(self.fault_probability))
+        except ValueError as exc:
+            raise SlaveError(str(exc).replace("FaultSpec.", "fault_")) from exc
+        try:
+            return SensorSuite(profile, gyro_model=self.gyro_model,
+                               gps_rate_hz=None if rate == 0.0 else rate, dt_s=h,
+                               faults=[spec], seed=seed)
+        except ValueError as exc:
+            raise SlaveError(str(exc)) from exc
+
+    def _inputs(self) -> list[float]:
+        return [self.phi, self.theta, self.psi, self.phi_dot, self.theta_dot, self.psi_dot,
+                self.x, self.y, self.z, self.x_dot, self.y_dot, self.z_dot]
+
+    def _publish(self) -> None:
+        (self.mag_x, self.mag_y, self.mag_z, self.gyro_x, self.gyro_y, self.gyro_z,
+         self.gps_x, self.gps_y, self.gps_z, self.gps_vx, self.gps_vy, self.gps_vz) = self.core.outputs.tolist()
+        self.gps_new = bool(self.core.gps_new)
+
+    # ------------------------------------------------------------ life cycle
+    def on_initialize(self) -> None:
+        self.core = self._build_core()
+        self._step = 0
+        x = self._inputs()
+        if not math.isfinite(math.fsum(x)):
+            bad = [n for (n, _, _), v in zip(INPUTS, x) if not math.isfinite(v)]
+            raise SlaveError(f"inputs {bad}: must be finite at initialization")
+        self.core.measure(x, 0)
+        self._publish()
+
+    def on_step(self, t_s: float, h_s: float) -> bool:
+        h = self.core.dt_s
+        if abs(h_s - h) > 1e-9 * h:
+            raise SlaveError(f"communicationStepSize = {h_s!r} s: must equal step_size_s = {h!r} s")
+        x = self._inputs()
+        if not math.isfinite(sum(x)):
+            bad = [n for (n, _, _), v in zip(INPUTS, x) if not math.isfinite(v)]
+            self.log_discard(f"t = {t_s + h_s:.6g} s: non-finite inputs {bad}")
+            return False
+        self.core.measure(x, self._step + 1)
+        self._step += 1
+        self._publish()
+        return True
+
+    # ------------------------------------------------------------ FMU state
+    def get_internal_state(self) -> dict:
+        return {"step": self._step, "core": self.core.get_state()}
+
+    def set_internal_state(self, state: dict) -> None:
+        # the parameters have just been restored: rebuild, then restore the core
+        core = self._build_core()
+        try:
+            core.set_state(state["core"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise SlaveError(f"cannot restore the sensor state: {exc}") from exc
+        self.core = core
+        self._step = int(state["step"])
+        self._publish()
