@@ -45,6 +45,7 @@ UNIT_BASES: dict[str, dict[str, Any]] = {
     "m2/s2": {"m": 2, "s": -2},
     "rad": {"rad": 1},
     "rad/s": {"rad": 1, "s": -1},
+    "rad/s2": {"rad": 1, "s": -2},
     "rad2": {"rad": 2},
     "rad2/s2": {"rad": 2, "s": -2},
     "1/s": {"s": -1},
@@ -166,7 +167,7 @@ class ProjectSlave(Fmi2Slave):
         root = super().to_xml(model_options)
         cs = root.find("CoSimulation")
         cs.set("needsExecutionTool", "false")
-        cs.set("canHandleVariableCommunicationStepSize", "true")
+        cs.set("canHandleVariableCommunicationStepSize", "false")  # fixed-step cores
         cs.set("canGetAndSetFMUstate", "true")
         cs.set("canSerializeFMUstate", "true")
         # UnitDefinitions must come before ModelVariables (FMI 2.0 schema order).
