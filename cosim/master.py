@@ -1,0 +1,340 @@
+"""fmpy-driven fixed-step co-simulation master.
+
+* The wiring comes from a :class:`cosim.system.SystemDescription` (SSP).
+* Time is t0 + k*h from an integer step counter.
+* Gauss-Seidel (default: each FMU sees the outputs its predecessors produced in
+  the same step, order plant -> sensors -> estimator -> controller) or Jacobi
+  (every FMU sees the previous step's outputs).
+* Value references are looked up by name once.  All Real outputs of all FMUs
+  live in one numpy "bus" array; each FMU's fmi2GetReal writes straight into
+  its slice of the bus and each fmi2SetReal reads from a gathered numpy array,
+  so a step costs one get and one set per FMU and type, and no Python work per
+  variable.
+* Every FMI status is checked; on Discard/Error/Fatal the run stops at that
+  step and the result keeps every row computed so far, with the FMU's name, the
+  time and its own log lines in ``end_reason``.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from cosim.archive import extract_fmu, temporary_folder
+from cosim.system import SystemDescription
+
+STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+class MasterError(RuntimeError):
+    """A co-simulation could not be set up (bad parameter, missing FMU ...)."""
+
+
+class BadParameter(MasterError):
+    """A parameter name or value the FMU does not accept (exit code 2)."""
+
+
+@dataclass
+class RunResult:
+    """What a run produced: every row computed, even if it ended early."""
+
+    columns: list[str]                 # "time" first, then "Instance.variable"
+    data: np.ndarray                   # shape (n_rows, len(columns))
+    completed: bool
+    end_reason: str
+    end_time_s: float
+    logs: list[str] = field(default_factory=list)
+    units: dict[str, str] = field(default_factory=dict)
+
+    def column(self, name: str) -> np.ndarray:
+        return self.data[:, self.columns.index(name)]
+
+
+class _Instance:
+    """One FMU instance: raw fmi2 calls with preallocated ctypes buffers."""
+
+    def __init__(self, name: str, fmu_path: Path, unzip_dir: Path, log_sink: Callable[[str], None]):
+        from fmpy import read_model_description
+        from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, \
+            fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2StepFinishedTYPE
+        from fmpy.fmi1 import calloc, free
+
+        self.name = name
+        self.md = read_model_description(str(fmu_path))
+        extract_fmu(fmu_path, unzip_dir)
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.last_log: list[str] = []
+
+        def _log(env, inst, status, category, message):
+            text = message.decode("utf-8", "replace") if message else ""
+            line = f"[{STATUS[status] if 0 <= status < 6 else status}] {name}: {text}"
+            self.last_log.append(line)
+            log_sink(line)
+
+        self._log_cb = fmi2CallbackLoggerTYPE(_log)
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = self._log_cb
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self._callbacks.stepFinished = fmi2StepFinishedTYPE()
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(unzip_dir),
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=name)
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        f = self.fmu._functions
+        self._do_step = f["fmi2DoStep"]
+        self._get_real = f["fmi2GetReal"]
+        self._set_real = f["fmi2SetReal"]
+        self._get_int = f["fmi2GetInteger"]
+        self._set_int = f["fmi2SetInteger"]
+        self._get_bool = f["fmi2GetBoolean"]
+        self._set_bool = f["fmi2SetBoolean"]
+        self.c = self.fmu.component
+
+    def var(self, name: str):
+        try:
+            return self.vars[name]
+        except KeyError:
+            raise BadParameter(f"FMU {self.name} has no variable {name!r}") from None
+
+    def set_parameter(self, name: str, value) -> None:
+        v = self.var(name)
+        if v.causality not in ("parameter", "input"):
+            raise BadParameter(f"{self.name}.{name} is a {v.causality}, not a parameter")
+        vr = [v.valueReference]
+        try:
+            if v.type == "Real":
+                value = float(value)
+                self.fmu.setReal(vr, [value])
+            elif v.type == "Integer":
+                if isinstance(value, bool) or int(value) != value:
+                    raise BadParameter(f"{self.name}.{name} is an Integer, got {value!r}")
+                self.fmu.setInteger(vr, [int(value)])
+            elif v.type == "Boolean":
+                if not isinstance(value, (bool, int)):
+                    raise BadParameter(f"{self.name}.{name} is a Boolean, got {value!r}")
+                self.fmu.setBoolean(vr, [bool(value)])
+            elif v.type == "String":
+                if not isinstance(value, str):
+                    raise BadParameter(f"{self.name}.{name} is a String, got {value!r}")
+                self.fmu.setString(vr, [value])
+        except (TypeError, ValueError) as exc:
+            raise BadParameter(f"{self.name}.{name}: cannot set {value!r} ({exc})") from exc
+
+    def check(self, status: int, what: str, t: float) -> None:
+        if status > 1:
+            log = " | ".join(self.last_log[-5:]) or "no log message"
+            raise _StepFailure(self.name, what, status, t, log)
+
+
+class _StepFailure(Exception):
+    def __init__(self, instance, what, status, t, log):
+        super().__init__(f"{instance} {what} returned {STATUS[status] if 0 <= status < 6 else status} "
+                         f"at t = {t:.6g} s: {log}")
+        self.instance, self.status, self.t = instance, status, t
+
+
+@dataclass
+class MasterConfig:
+    """How to step the system."""
+
+    stop_time_s: float
+    step_size_s: float = 0.01
+    start_time_s: float = 0.0
+    algorithm: str = "gauss-seidel"      # or "jacobi"
+
+    def __post_init__(self):
+        if self.algorithm not in ("gauss-seidel", "jacobi"):
+            raise BadParameter(f"algorithm {self.algorithm!r}: must be 'gauss-seidel' or 'jacobi'")
+        if not (self.step_size_s > 0 and math.isfinite(self.step_size_s)):
+            raise BadParameter(f"step size {self.step_size_s!r} s: must be finite and > 0")
+        if not (self.stop_time_s > self.start_time_s and math.isfinite(self.stop_time_s)):
+            raise BadParameter(f"stop time {self.stop_time_s!r} s: must be finite and > start time")
+
+
+def run_system(system: SystemDescription, fmu_dir: Path, config: MasterConfig,
+               parameters: Optional[dict[str, dict]] = None,
+               progress: Optional[Callable[[int], None]] = None,
+               log_sink: Optional[Callable[[str], None]] = None) -> RunResult:
+    """Run ``system`` with FMUs from ``fmu_dir``; ``parameters`` maps instance
+    name -> {variable: value}.  Returns a :class:`RunResult` (never raises for
+    a failure during stepping: that ends the run with ``completed=False``)."""
+    parameters = parameters or {}
+    logs: list[str] = []
+    sink = logs.append if log_sink is None else (lambda s: (logs.append(s), log_sink(s)))
+    order = list(system.order)
+    for inst in parameters:
+        system.component(inst)  # raises for an unknown instance
+    h = config.step_size_s
+    t0 = config.start_time_s
+    n_steps = int(round((config.stop_time_s - t0) / h))
+    if abs(n_steps * h - (config.stop_time_s - t0)) > 1e-9 * max(1.0, config.stop_time_s):
+        raise BadParameter(f"stop time {config.stop_time_s} s is not a multiple of the step {h} s")
+
+    with temporary_folder("ftcekf_master_") as tmp:
+        insts: dict[str, _Instance] = {}
+        try:
+            for name in order:
+                comp = system.component(name)
+                fmu_path = Path(fmu_dir) / comp.fmu_file
+                if not fmu_path.exists():
+                    raise MasterError(f"{fmu_path}: FMU of component {name} not found (run `ftcekf build`)")
+                insts[name] = _Instance(name, fmu_path, tmp / name, sink)
+            return _run(system, insts, order, parameters, t0, h, n_steps, config.algorithm,
+                        progress, logs)
+        finally:
+            for inst in insts.values():
+                try:
+                    inst.fmu.terminate()
+                except Exception:
+                    pass
+                try:
+                    inst.fmu.freeInstance()
+                except Exception:
+                    pass
+
+
+def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, logs) -> RunResult:
+    # ---------------------------------------------------------- layout the bus
+    # Real and Integer/Boolean outputs of every instance, in order.
+    kinds = ("Real", "Integer", "Boolean")
+    slots: dict[tuple[str, str], tuple[str, int]] = {}       # (inst, var) -> (kind, bus index)
+    out_vrs = {k: {n: [] for n in order} for k in kinds}
+    size = {k: 0 for k in kinds}
+    names = {k: [] for k in kinds}
+    units = {"time": "s"}
+    for n in order:
+        for v in insts[n].md.modelVariables:
+            if v.causality == "output" and v.type in kinds:
+                slots[(n, v.name)] = (v.type, size[v.type])
+                out_vrs[v.type][n].append(v.valueReference)
+                size[v.type] += 1
+                names[v.type].append(f"{n}.{v.name}")
+                units[f"{n}.{v.name}"] = v.unit or ("1" if v.type != "Real" else "")
+    # columns follow the bus layout: time, Reals, Integers, Booleans
+    columns = ["time"] + names["Real"] + names["Integer"] + names["Boolean"]
+    bus = {"Real": np.zeros(size["Real"], dtype=np.float64),
+           "Integer": np.zeros(size["Integer"], dtype=np.int32),
+           "Boolean": np.zeros(size["Boolean"], dtype=np.int32)}
+    ctype = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.c_int}
+    # Output getters write straight into the bus slice of each instance.
+    getters = {n: [] for n in order}
+    for k in kinds:
+        off = 0
+        for n in order:
+            vrs = out_vrs[k][n]
+            if vrs:
+                arr = (ctypes.c_uint * len(vrs))(*vrs)
+                ptr = ctypes.cast(bus[k].ctypes.data + off * ctypes.sizeof(ctype[k]),
+                                  ctypes.POINTER(ctype[k]))
+                fn = {"Real": insts[n]._get_real, "Integer": insts[n]._get_int,
+                      "Boolean": insts[n]._get_bool}[k]
+                getters[n].append((fn, arr, len(vrs), ptr, k))
+            off += len(vrs)
+    # Inputs: gather from the bus with one np.take per instance and type.
+    setters = {n: [] for n in order}
+    for n in order:
+        per_kind = {k: ([], []) for k in kinds}
+        for con in system.connections:
+            if con.end_element != n:
+                continue
+            src = slots.get((con.start_element, con.start_connector))
+            if src is None:
+                raise MasterError(f"connection {con.start_element}.{con.start_connector} -> "
+                                  f"{n}.{con.end_connector}: start is not an output of the FMU")
+            dv = insts[n].var(con.end_connector)
+            if dv.causality != "input":
+                raise MasterError(f"connection end {n}.{con.end_connector} is a {dv.causality}")
+            if dv.type != src[0]:
+                raise MasterError(f"connection to {n}.{con.end_connector}: {src[0]} -> {dv.type}")
+            per_kind[src[0]][0].append(dv.valueReference)
+            per_kind[src[0]][1].append(src[1])
+        for k in kinds:
+            vrs, idx = per_kind[k]
+            if vrs:
+                arr = (ctypes.c_uint * len(vrs))(*vrs)
+                buf = np.zeros(len(vrs), dtype=bus[k].dtype)
+                ptr = ctypes.cast(buf.ctypes.data, ctypes.POINTER(ctype[k]))
+                fn = {"Real": insts[n]._set_real, "Integer": insts[n]._set_int,
+                      "Boolean": insts[n]._set_bool}[k]
+                setters[n].append((fn, arr, len(vrs), ptr, np.asarray(idx, dtype=np.intp), buf, k))
+
+    n_cols = len(columns)
+    data = np.empty((n_steps + 1, n_cols), dtype=np.float64)
+    ri = slice(1, 1 + size["Real"])
+    ii = slice(1 + size["Real"], 1 + size["Real"] + size["Integer"])
+    bi = slice(1 + size["Real"] + size["Integer"], n_cols)
+
+    def record(row: int, t: float) -> None:
+        r = data[row]
+        r[0] = t
+        r[ri] = bus["Real"]
+        r[ii] = bus["Integer"]
+        r[bi] = bus["Boolean"]
+
+    def pull(n: str, t: float) -> None:
+        inst = insts[n]
+        for fn, arr, cnt, ptr, k in getters[n]:
+            inst.check(fn(inst.c, arr, cnt, ptr), f"fmi2Get{k}", t)
+
+    def push(n: str, t: float, src_bus) -> None:
+        inst = insts[n]
+        for fn, arr, cnt, ptr, idx, buf, k in setters[n]:
+            np.take(src_bus[k], idx, out=buf)
+            inst.check(fn(inst.c, arr, cnt, ptr), f"fmi2Set{k}", t)
+
+    # ---------------------------------------------------------- initialization
+    rows = 0
+    try:
+        for n in order:
+            inst = insts[n]
+            inst.fmu.setupExperiment(startTime=t0)
+            inst.fmu.enterInitializationMode()
+            for name, value in parameters.get(n, {}).items():
+                inst.set_parameter(name, value)
+        for n in order:
+            inst = insts[n]
+            push(n, t0, bus)
+            try:
+                inst.fmu.exitInitializationMode()
+            except Exception as exc:
+                log = " | ".join(inst.last_log[-5:]) or str(exc)
+                raise BadParameter(f"{n}: initialization failed: {log}") from None
+            pull(n, t0)
+        record(0, t0)
+        rows = 1
+    except _StepFailure as exc:
+        return RunResult(columns, data[:0], False, str(exc), t0, logs, units)
+
+    # ---------------------------------------------------------- stepping
+    jacobi = algorithm == "jacobi"
+    stepper = [(n, insts[n]) for n in order]
+    end_reason = ""
+    completed = True
+    t = t0
+    try:
+        for k in range(n_steps):
+            t = t0 + k * h
+            src = {kk: v.copy() for kk, v in bus.items()} if jacobi else bus
+            for n, inst in stepper:
+                push(n, t, src)
+                status = inst._do_step(inst.c, t, h, 1)
+                if status > 1:
+                    inst.check(status, "fmi2DoStep", t)
+                pull(n, t + h)
+            record(k + 1, t0 + (k + 1) * h)
+            rows = k + 2
+            if progress is not None:
+                progress(k + 1)
+    except _StepFailure as exc:
+        completed = False
+        end_reason = str(exc)
+    except KeyboardInterrupt:
+        completed = False
+        end_reason = f"interrupted by the user at t = {t:.6g} s"
+    return RunResult(columns, data[:rows], completed, end_reason or "completed",
+                     float(data[rows - 1, 0]) if rows else t0, logs, units)

@@ -1,0 +1,247 @@
+"""Scenarios: what to fly, with which sensors, faults, filter and seed.
+
+A scenario is a built-in name (``paper-s1``, ``paper-s2``, ...) or a TOML file::
+
+    base = "paper-s2"            # optional: start from a built-in scenario
+    name = "my-flight"
+    stop_time_s = 60.0
+    seed = 7
+    noise_profile = "paper"      # "paper" | "mems"
+    trajectory = "helix"         # "helix" | "hover"
+    feedback = "estimate"        # controller flies on "estimate" | "truth"
+    estimator_mode = "ftcekf"    # "cekf1" (Scenario 1) | "ftcekf" (Scenario 2)
+    q_preset = "optimized"       # "not_optimized" | "optimized" (Table 5)
+    detector_mode = "nis"        # "nis" | "paper"
+    [fault]
+    sensor = "gyro"              # "gyro" | "mag" | "gps_pos" | "gps_vel" | "none"
+    mode = "zero"                # see sensors_fmu.faults
+    axes = "xyz"
+    time_s = 30.0
+    [parameters.SMC]             # raw FMU parameter overrides, by instance
+    k_phi = 40.0
+
+Unknown keys, wrong types and bad values are reported with the key's name.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+class ScenarioError(ValueError):
+    """A scenario name, file or value is invalid (exit code 2)."""
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    sensor: str = "gyro"
+    mode: str = "zero"
+    axes: str = "xyz"
+    time_s: float = 30.0
+    magnitude: float = 0.0
+    probability: float = 0.5
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str = ""
+    stop_time_s: float = 200.0
+    step_size_s: float = 0.01
+    seed: int = 1
+    noise_profile: str = "paper"
+    gyro_model: str = "body"
+    gps_rate_hz: float = 0.0          # 0: the noise profile's rate (paper 100 Hz, mems 10 Hz)
+    trajectory: str = "helix"
+    feedback: str = "estimate"
+    estimator_mode: str = "ftcekf"
+    q_preset: str = "not_optimized"
+    detector_mode: str = "nis"
+    algorithm: str = "gauss-seidel"
+    fault: FaultConfig = FaultConfig()
+    parameters: dict = field(default_factory=dict)
+
+    @property
+    def fault_time_s(self) -> float | None:
+        if self.fault.sensor == "none" or self.fault.mode == "none":
+            return None
+        return self.fault.time_s
+
+    def validate(self) -> "Scenario":
+        choices = {
+            "noise_profile": ("paper", "mems"),
+            "gyro_model": ("body", "euler"),
+            "trajectory": ("helix", "hover"),
+            "feedback": ("estimate", "truth"),
+            "estimator_mode": ("cekf1", "ftcekf"),
+            "q_preset": ("not_optimized", "optimized"),
+            "detector_mode": ("nis", "paper"),
+            "algorithm": ("gauss-seidel", "jacobi"),
+        }
+        for key, allowed in choices.items():
+            v = getattr(self, key)
+            if v not in allowed:
+                raise ScenarioError(f"scenario {self.name!r}: {key} = {v!r}, allowed: {', '.join(allowed)}")
+        if not (isinstance(self.gps_rate_hz, (int, float)) and math.isfinite(self.gps_rate_hz)
+                and self.gps_rate_hz >= 0):
+            raise ScenarioError(f"scenario {self.name!r}: gps_rate_hz = {self.gps_rate_hz!r}, must be >= 0 "
+                                "(0 = the noise profile's rate)")
+        for key in ("stop_time_s", "step_size_s"):
+            v = getattr(self, key)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+                raise ScenarioError(f"scenario {self.name!r}: {key} = {v!r}, must be a number > 0")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ScenarioError(f"scenario {self.name!r}: seed = {self.seed!r}, must be an integer >= 0")
+        if not isinstance(self.parameters, dict) or not all(isinstance(v, dict) for v in self.parameters.values()):
+            raise ScenarioError(f"scenario {self.name!r}: [parameters] must hold one table per FMU instance")
+        f = self.fault
+        if not (isinstance(f.time_s, (int, float)) and math.isfinite(f.time_s) and f.time_s >= 0):
+            raise ScenarioError(f"scenario {self.name!r}: fault.time_s = {f.time_s!r}, must be >= 0")
+        return self
+
+    def fmu_parameters(self) -> dict[str, dict[str, Any]]:
+        """FMU parameters per instance (the .ssv content)."""
+        f = self.fault
+        p = {
+            "Quadrotor": {},
+            "Sensors": {
+                "noise_profile": self.noise_profile, "gyro_model": self.gyro_model,
+                "gps_rate_hz": float(self.gps_rate_hz), "seed": int(self.seed),
+                "fault_sensor": f.sensor, "fault_mode": f.mode, "fault_axes": f.axes,
+                "fault_time_s": float(f.time_s), "fault_magnitude": float(f.magnitude),
+                "fault_probability": float(f.probability), "step_size_s": float(self.step_size_s),
+            },
+            "FTCEKF": {
+                "mode": self.estimator_mode, "q_preset": self.q_preset,
+                "detector_mode": self.detector_mode, "gyro_model": self.gyro_model,
+                "step_size_s": float(self.step_size_s),
+            },
+            "SMC": {"trajectory": self.trajectory, "step_size_s": float(self.step_size_s)},
+        }
+        for inst, values in self.parameters.items():
+            if inst not in p:
+                raise ScenarioError(f"scenario {self.name!r}: [parameters.{inst}]: no FMU instance "
+                                    f"{inst!r}; instances: {', '.join(p)}")
+            p[inst] = {**p[inst], **values}
+        return p
+
+
+BUILTIN: dict[str, Scenario] = {
+    "paper-s1": Scenario(
+        name="paper-s1",
+        description="Paper Scenario 1: CEKF1 only, Table 5 not-optimized Q, gyro total failure at 30 s",
+        estimator_mode="cekf1", q_preset="not_optimized"),
+    "paper-s2": Scenario(
+        name="paper-s2",
+        description="Paper Scenario 2: FTCEKF, Table 5 not-optimized Q, gyro total failure at 30 s",
+        estimator_mode="ftcekf", q_preset="not_optimized"),
+    "paper-s1-opt": Scenario(
+        name="paper-s1-opt",
+        description="Scenario 1 with the paper's GWO-optimized Q (Table 5)",
+        estimator_mode="cekf1", q_preset="optimized"),
+    "paper-s2-opt": Scenario(
+        name="paper-s2-opt",
+        description="Scenario 2 with the paper's GWO-optimized Q (Table 5)",
+        estimator_mode="ftcekf", q_preset="optimized"),
+    "nominal": Scenario(
+        name="nominal", description="FTCEKF, helix, no fault",
+        fault=FaultConfig(sensor="none", mode="none")),
+    "truth-feedback": Scenario(
+        name="truth-feedback", description="Controller on the true state (closed-loop check), no fault",
+        feedback="truth", fault=FaultConfig(sensor="none", mode="none")),
+}
+
+_SCALAR_KEYS = {f.name: f.type for f in fields(Scenario) if f.name not in ("fault", "parameters")}
+_FAULT_KEYS = {f.name for f in fields(FaultConfig)}
+
+
+def _merge(base: Scenario, raw: dict, where: str) -> Scenario:
+    raw = dict(raw)
+    raw.pop("base", None)
+    changes: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key == "fault":
+            if not isinstance(value, dict):
+                raise ScenarioError(f"{where}: [fault] must be a table")
+            for fk in value:
+                if fk not in _FAULT_KEYS:
+                    raise ScenarioError(f"{where}: unknown key fault.{fk}; allowed: {', '.join(sorted(_FAULT_KEYS))}")
+            changes["fault"] = replace(base.fault, **value)
+        elif key == "parameters":
+            if not isinstance(value, dict):
+                raise ScenarioError(f"{where}: [parameters] must be a table of tables")
+            merged = {k: dict(v) for k, v in base.parameters.items()}
+            for inst, vals in value.items():
+                if not isinstance(vals, dict):
+                    raise ScenarioError(f"{where}: [parameters.{inst}] must be a table")
+                merged.setdefault(inst, {}).update(vals)
+            changes["parameters"] = merged
+        elif key in _SCALAR_KEYS:
+            expected = type(getattr(base, key))
+            if expected is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            if not isinstance(value, expected) or (expected is int and isinstance(value, bool)):
+                raise ScenarioError(f"{where}: {key} = {value!r} has type {type(value).__name__}, "
+                                    f"expected {expected.__name__}")
+            changes[key] = value
+        else:
+            raise ScenarioError(f"{where}: unknown key {key!r}; allowed: "
+                                f"{', '.join(sorted(list(_SCALAR_KEYS) + ['fault', 'parameters', 'base']))}")
+    return replace(base, **changes).validate()
+
+
+def load_scenario(spec: str, overrides: dict | None = None) -> Scenario:
+    """A built-in scenario name or a TOML file path, with optional overrides."""
+    if spec in BUILTIN:
+        scn = BUILTIN[spec]
+    elif spec.endswith(".toml") or Path(spec).exists():
+        p = Path(spec)
+        if not p.exists():
+            raise ScenarioError(f"scenario file {spec}: no such file")
+        try:
+            raw = tomllib.loads(p.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioError(f"scenario file {spec}: malformed TOML: {exc}") from None
+        base_name = raw.get("base", "paper-s2")
+        if base_name not in BUILTIN:
+            raise ScenarioError(f"scenario file {spec}: base = {base_name!r} is not a built-in scenario "
+                                f"({', '.join(BUILTIN)})")
+        raw.setdefault("name", p.stem)
+        scn = _merge(BUILTIN[base_name], raw, f"scenario file {spec}")
+    else:
+        raise ScenarioError(f"unknown scenario {spec!r}: use one of {', '.join(BUILTIN)} or a .toml file")
+    if overrides:
+        scn = _merge(scn, overrides, f"scenario {scn.name!r}")
+    return scn.validate()
+
+
+def scenario_to_dict(s: Scenario) -> dict:
+    d = {f.name: getattr(s, f.name) for f in fields(s) if f.name not in ("fault", "parameters")}
+    d["fault"] = {f.name: getattr(s.fault, f.name) for f in fields(s.fault)}
+    d["parameters"] = s.parameters
+    return d
+
+
+def apply_tuned(scn: Scenario, path: str | Path) -> Scenario:
+    """Merge a tuned-parameter file (``[parameters.<Instance>]`` tables, as written
+    by ``ftcekf tune``) into a scenario."""
+    p = Path(path)
+    if not p.exists():
+        raise ScenarioError(f"tuned file {p}: no such file")
+    try:
+        raw = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"tuned file {p}: malformed TOML: {exc}") from None
+    extra = set(raw) - {"parameters", "meta"}
+    if extra:
+        raise ScenarioError(f"tuned file {p}: unknown top-level keys {sorted(extra)}; "
+                            "expected [parameters.<Instance>] tables")
+    return _merge(scn, {"parameters": raw.get("parameters", {})}, f"tuned file {p}")
