@@ -94,6 +94,7 @@ class _Instance:
         self._get_bool = f["fmi2GetBoolean"]
         self._set_bool = f["fmi2SetBoolean"]
         self.c = self.fmu.component
+        self.fatal = False
 
     def var(self, name: str):
         try:
@@ -127,6 +128,8 @@ class _Instance:
 
     def check(self, status: int, what: str, t: float) -> None:
         if status > 1:
+            if status >= 4:
+                self.fatal = True
             log = " | ".join(self.last_log[-5:]) or "no log message"
             raise _StepFailure(self.name, what, status, t, log)
 
@@ -188,6 +191,10 @@ def run_system(system: SystemDescription, fmu_dir: Path, config: MasterConfig,
                         progress, logs)
         finally:
             for inst in insts.values():
+                if inst.fatal:
+                    # fmi2Fatal: the FMI standard allows no further call, not even
+                    # fmi2FreeInstance (pythonfmu corrupts its heap if we try).
+                    continue
                 try:
                     inst.fmu.terminate()
                 except Exception:
@@ -302,7 +309,9 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
             try:
                 inst.fmu.exitInitializationMode()
             except Exception as exc:
-                log = " | ".join(inst.last_log[-5:]) or str(exc)
+                inst.fatal = getattr(exc, "status", 4) >= 4
+                errs = [ln.split(": ", 1)[1] for ln in inst.last_log if ln.startswith("[error]")]
+                log = " | ".join(e.removeprefix(f"{n}: ") for e in errs[-2:]) or str(exc)
                 raise BadParameter(f"{n}: initialization failed: {log}") from None
             pull(n, t0)
         record(0, t0)

@@ -37,16 +37,18 @@ def run_scenario(scn: Scenario, out_dir: Path, fmu_dir: Path = DEFAULT_FMU_DIR,
     out_dir = Path(out_dir)
     sysd = system_for(scn, system)
     n_steps = int(round(scn.stop_time_s / scn.step_size_s))
-    bar = None
     cb = None
+    state = {"last": 0, "bar": None}
     if progress is True:
         from tqdm import tqdm
-        bar = tqdm(total=n_steps, desc=scn.name, unit="step", mininterval=0.5, leave=True)
-        state = {"last": 0}
 
         def cb(k):
+            # created at the first step, so set-up errors print alone
+            if state["bar"] is None:
+                state["bar"] = tqdm(total=n_steps, desc=scn.name, unit="step", mininterval=0.5,
+                                    leave=True)
             if k - state["last"] >= 500 or k == n_steps:
-                bar.update(k - state["last"])
+                state["bar"].update(k - state["last"])
                 state["last"] = k
     elif callable(progress):
         cb = progress
@@ -56,8 +58,8 @@ def run_scenario(scn: Scenario, out_dir: Path, fmu_dir: Path = DEFAULT_FMU_DIR,
                                                                  algorithm=scn.algorithm),
                                     scn.fmu_parameters(), progress=cb, log_sink=log_sink)
     finally:
-        if bar is not None:
-            bar.close()
+        if state["bar"] is not None:
+            state["bar"].close()
     wall = time.perf_counter() - t0
     raw = write_csv(out_dir / "results.csv", res.columns, res.data)
     cols, data = read_csv(raw)          # metrics from the table exactly as written

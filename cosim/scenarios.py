@@ -110,6 +110,8 @@ class Scenario:
     def fmu_parameters(self) -> dict[str, dict[str, Any]]:
         """FMU parameters per instance (the .ssv content)."""
         f = self.fault
+        if f.sensor == "none":  # "no fault": the Sensors FMU spells it fault_mode = "none"
+            f = replace(f, sensor="gyro", mode="none")
         p = {
             "Quadrotor": {},
             "Sensors": {

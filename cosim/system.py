@@ -3,8 +3,9 @@
 The master reads the components (FMUs), their connectors and the connections
 from one SystemStructure.ssd (``cosim/data/SystemStructure.ssd`` by default, or
 the one inside an .ssp archive), so other SSP tools can read the same wiring.
-The Gauss-Seidel stepping order and the communication step are stored in the
-SSD's ``SimulationInformation/FixedStepMaster`` and in an annotation.
+The Gauss-Seidel stepping order and the communication step are stored in an
+SSD annotation of type ``org.ftcekf.stepping`` (SSP 1.0 has no standard element
+for them); the stop time is the SSD's DefaultExperiment.
 """
 from __future__ import annotations
 
@@ -139,14 +140,15 @@ def parse_ssd(data: bytes, where: str = "SystemStructure.ssd") -> SystemDescript
     de = root.find("ssd:DefaultExperiment", NS)
     start = float(de.get("startTime", 0.0)) if de is not None else 0.0
     stop = float(de.get("stopTime", 200.0)) if de is not None else 200.0
-    fsm = system.find("ssd:SimulationInformation/ssd:FixedStepMaster", NS)
-    step = float(fsm.get("stepSize")) if fsm is not None else 0.01
+    step = 0.01
     order: tuple[str, ...] = tuple(c.name for c in comps)
     for ann in system.findall("ssd:Annotations/ssc:Annotation", NS):
         if ann.get("type") == ORDER_ANNOTATION:
             st = ann.find("Stepping")
             if st is not None and st.get("order"):
                 order = tuple(st.get("order").split())
+            if st is not None and st.get("stepSize"):
+                step = float(st.get("stepSize"))
     desc = SystemDescription(system.get("name"), tuple(comps), conns, start, stop, step, order)
     desc.validate()
     return desc
@@ -196,12 +198,10 @@ def to_ssd_xml(desc: SystemDescription, parameter_set: str | None = None) -> byt
                                                     "startConnector": e.start_connector,
                                                     "endElement": e.end_element,
                                                     "endConnector": e.end_connector})
-    si = ET.SubElement(system, _q("ssd:SimulationInformation"))
-    ET.SubElement(si, _q("ssd:FixedStepMaster"), {"description": "Gauss-Seidel",
-                                                   "stepSize": repr(desc.step_size_s)})
     anns = ET.SubElement(system, _q("ssd:Annotations"))
     ann = ET.SubElement(anns, _q("ssc:Annotation"), {"type": ORDER_ANNOTATION})
-    ET.SubElement(ann, "Stepping", {"order": " ".join(desc.order), "algorithm": "gauss-seidel"})
+    ET.SubElement(ann, "Stepping", {"order": " ".join(desc.order), "algorithm": "gauss-seidel",
+                                    "stepSize": repr(desc.step_size_s)})
     units = sorted({k.unit for c in desc.components for k in c.connectors if k.unit})
     if units:
         from fmi_support.slave_base import UNIT_BASES
