@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
@@ -67,12 +68,15 @@ class _Instance:
         self.md = read_model_description(str(fmu_path))
         extract_fmu(fmu_path, unzip_dir)
         self.vars = {v.name: v for v in self.md.modelVariables}
-        self.last_log: list[str] = []
+        self.last_log: deque[str] = deque(maxlen=50)
+        self.n_errors = 0
 
         def _log(env, inst, status, category, message):
             text = message.decode("utf-8", "replace") if message else ""
             line = f"[{STATUS[status] if 0 <= status < 6 else status}] {name}: {text}"
             self.last_log.append(line)
+            if status >= 3:
+                self.n_errors += 1
             log_sink(line)
 
         self._log_cb = fmi2CallbackLoggerTYPE(_log)
@@ -130,7 +134,7 @@ class _Instance:
         if status > 1:
             if status >= 4:
                 self.fatal = True
-            log = " | ".join(self.last_log[-5:]) or "no log message"
+            log = " | ".join(list(self.last_log)[-5:]) or "no log message"
             raise _StepFailure(self.name, what, status, t, log)
 
 
@@ -306,12 +310,16 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
         for n in order:
             inst = insts[n]
             push(n, t0, bus)
+            n_err = inst.n_errors
             try:
                 inst.fmu.exitInitializationMode()
+                failed = inst.n_errors > n_err
             except Exception as exc:
                 inst.fatal = getattr(exc, "status", 4) >= 4
-                errs = [ln.split(": ", 1)[1] for ln in inst.last_log if ln.startswith("[error]")]
-                log = " | ".join(e.removeprefix(f"{n}: ") for e in errs[-2:]) or str(exc)
+                failed = True
+            if failed:
+                errs = [ln.split(": ", 1)[1] for ln in inst.last_log if ln.startswith(("[error]", "[fatal]"))]
+                log = " | ".join(e.removeprefix(f"{n}: ") for e in errs[-2:]) or "no log message"
                 raise BadParameter(f"{n}: initialization failed: {log}") from None
             pull(n, t0)
         record(0, t0)
@@ -331,8 +339,11 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
             src = {kk: v.copy() for kk, v in bus.items()} if jacobi else bus
             for n, inst in stepper:
                 push(n, t, src)
+                n_err = inst.n_errors
                 status = inst._do_step(inst.c, t, h, 1)
                 if status > 1:
+                    if status == 2 and inst.n_errors > n_err:
+                        status = 3  # pythonfmu cannot return fmi2Error: the FMU logged one
                     inst.check(status, "fmi2DoStep", t)
                 pull(n, t + h)
             record(k + 1, t0 + (k + 1) * h)

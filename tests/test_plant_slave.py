@@ -40,14 +40,26 @@ def test_bad_parameter_names_variable():
 
 
 def test_wrong_start_time_and_step_rejected():
-    s = make()
     with pytest.raises(SlaveError, match="expected 0.0"):
-        s.do_step(0.5, 0.01)
+        make().do_step(0.5, 0.01)
     with pytest.raises(SlaveError, match="must be > 0"):
-        s.do_step(0.0, 0.0)
+        make().do_step(0.0, 0.0)
+    s = make()
     assert s.do_step(0.0, 0.01)
     with pytest.raises(SlaveError, match="expected 0.01"):
         s.do_step(0.0, 0.01)
+    # after an error the instance refuses to go on
+    with pytest.raises(SlaveError, match="without a successful initialization"):
+        s.do_step(0.01, 0.01)
+
+
+def test_in_fmu_mode_errors_are_logged_not_raised():
+    s = Quadrotor(instance_name="q", logger=0)  # as pythonfmu's C layer constructs it
+    s.m = -1.0
+    s.enter_initialization_mode()
+    s.exit_initialization_mode()  # must not raise through pythonfmu
+    assert any(m.status.name == "error" and "QuadrotorParams.m" in m.msg for m in s.log_queue)
+    assert s.do_step(0.0, 0.01) is False
 
 
 def test_discard_on_envelope_with_reason():

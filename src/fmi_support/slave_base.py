@@ -14,8 +14,9 @@ registered variables.  :class:`ProjectSlave` fills those gaps once for all FMUs:
   calls the subclass's ``on_step``;
 * the FMU state (get/set/serialize) holds the registered variables *and* the
   subclass's complete internal state (``get_internal_state``);
-* errors raised as :class:`SlaveError` are logged through the FMI logger with
-  fmi2Error status and turned into a failed call.
+* errors (:class:`SlaveError`, core ValueErrors) are logged through the FMI
+  logger with fmi2Error status and the instance refuses to step further (see
+  :meth:`ProjectSlave._error` for why no exception crosses into pythonfmu).
 
 It imports pythonfmu only; the models live in the plain-numpy cores.
 """
@@ -112,6 +113,8 @@ class ProjectSlave(Fmi2Slave):
         self._n_steps = 0
         self._h_s: Optional[float] = None
         self._failed = False
+        # pythonfmu's C layer passes its logger; a direct instantiation does not.
+        self._in_fmu = "logger" in kwargs
         # A stable GUID: derived from the FMU's sources (the builder sets the
         # environment variable) or, failing that, from the class name.
         digest = os.environ.get("FTCEKF_FMU_SOURCE_DIGEST_" + type(self).__name__)
@@ -217,45 +220,57 @@ class ProjectSlave(Fmi2Slave):
                          tolerance: Optional[float] = None) -> None:
         self._t0_s = float(start_time)
 
+    def _error(self, msg: str) -> bool:
+        """Report an error: logged with fmi2Error status, the instance refuses
+        every further step.  Called directly (unit tests, in-process runs) it
+        raises :class:`SlaveError`; inside an FMU it returns False instead,
+        because pythonfmu 0.7.0 turns any Python exception into fmi2Fatal and
+        then corrupts its own heap at fmi2FreeInstance.  The master treats an
+        fmi2Error log line as the error status pythonfmu cannot return."""
+        self._failed = True
+        self.log(f"{self.instance_name}: {msg}", Fmi2Status.error)
+        if self._in_fmu:
+            return False
+        raise SlaveError(msg)
+
     def exit_initialization_mode(self) -> None:
         try:
             self.on_initialize()
-        except SlaveError as exc:
-            self._failed = True
-            self.log(f"{self.instance_name}: {exc}", Fmi2Status.error)
-            raise
-        except ValueError as exc:  # core validation -> the same typed error
-            self._failed = True
-            self.log(f"{self.instance_name}: {exc}", Fmi2Status.error)
-            raise SlaveError(str(exc)) from exc
+        except (SlaveError, ValueError) as exc:  # core validation -> the same typed error
+            self._error(str(exc))
+            return
+        except Exception as exc:  # a bug must not take the host process down
+            if not self._in_fmu:
+                raise
+            self._error(f"initialization failed: {type(exc).__name__}: {exc}")
+            return
         self._initialized = True
+        self._failed = False
         self._n_steps = 0
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if not self._initialized or self._failed:
-            self.log(f"{self.instance_name}: doStep called before a successful initialization",
-                     Fmi2Status.error)
-            raise SlaveError("doStep called before a successful initialization")
+            return self._error("doStep called without a successful initialization")
         if not (step_size > 0.0 and math.isfinite(step_size)):
-            self.log(f"{self.instance_name}: doStep communicationStepSize = {step_size!r}, must be > 0",
-                     Fmi2Status.error)
-            raise SlaveError(f"communicationStepSize = {step_size!r}, must be > 0")
+            return self._error(f"doStep communicationStepSize = {step_size!r} s, must be > 0")
         expected = self.expected_time_s()
-        if abs(current_time - expected) > self.time_tolerance * step_size + 1e-12 * abs(expected):
-            self.log(f"{self.instance_name}: doStep currentCommunicationPoint = {current_time!r} s, "
-                     f"expected {expected!r} s (t0 + n*h with n = {self._n_steps})", Fmi2Status.error)
-            raise SlaveError(f"currentCommunicationPoint = {current_time!r}, expected {expected!r}")
+        if not (abs(current_time - expected) <= self.time_tolerance * step_size + 1e-12 * abs(expected)):
+            return self._error(f"doStep currentCommunicationPoint = {current_time!r} s, expected "
+                               f"{expected!r} s (t0 + n*h with n = {self._n_steps})")
         if self._h_s is None:
             self._h_s = float(step_size)
         try:
             ok = self.on_step(current_time, step_size)
         except SlaveError as exc:
-            self.log(f"{self.instance_name}: {exc}", Fmi2Status.error)
-            raise
+            return self._error(str(exc))
+        except Exception as exc:
+            if not self._in_fmu:
+                raise
+            return self._error(f"doStep failed at t = {current_time!r} s: {type(exc).__name__}: {exc}")
         if ok:
             self._n_steps += 1
             if abs(step_size - self._h_s) > 1e-12 * self._h_s:
-                # variable communication step: re-base the counter on this point
+                # another communication step size: re-base the counter on this point
                 self._t0_s = current_time + step_size
                 self._n_steps = 0
                 self._h_s = float(step_size)

@@ -1,0 +1,232 @@
+"""Typed, frozen configuration of the FTCEKF estimator (Table 5, section 4).
+
+One source for every tuning number of the filters and the gyro fault detector;
+the FMU's parameter start values come from here.
+
+Units
+-----
+* Q (process noise, eq. (37)) is the *discrete* covariance added at every
+  prediction step of Ts = 0.01 s, per block of the state X = [eta, omega, q, xi]
+  (eq. (31)): Q1 [rad^2] angles, Q2 [(rad/s)^2] angle rates, Q3 [m^2] position,
+  Q4 [(m/s)^2] velocity.  Table 5 gives each block as Qi * I(3x3).
+* R (measurement noise, eqs. (40), (43)): R1 [uT^2] magnetometer, R2 [(rad/s)^2]
+  gyroscope, R3 [m^2] GPS position, R4 [(m/s)^2] GPS velocity, each Ri * I(3x3).
+* X0 [rad, rad/s, m, m/s] and P0 (a variance in the unit of each state, squared).
+
+Readings of the paper (PAPER-NOTES.md)
+--------------------------------------
+* The printed X0 = [0, 0, -pi i/3, 0, ...] is garbled; it is read as an initial
+  yaw *estimate* of -pi/3 rad (the truth starts at psi = 0): a yaw estimate
+  error of -60 deg, with every other state estimate 0.  The filter should
+  converge from it in < 3 s (section 4.1).
+* P0 = 0.1 * I(12x12).
+
+Every validation error is a :class:`ConfigError` (a ``ValueError``) whose
+message names the field and the allowed range and whose ``field`` attribute
+holds the field name, so the FMU adapter can name its own variable.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Table 5 process-noise presets (Q1, Q2, Q3, Q4): rad^2, (rad/s)^2, m^2, (m/s)^2 per step.
+Q_PRESETS: dict[str, tuple[float, float, float, float]] = {
+    "not_optimized": (7.61e-11, 6.72e-7, 2.44e-8, 2.70e-10),
+    "optimized": (9.39e-7, 1.00e-7, 2.78e-6, 8.36e-5),   # GWO-optimised (section 3.3)
+}
+
+#: Initial state estimate of section 4: yaw estimate -pi/3 rad, everything else 0.
+X0_PAPER: tuple[float, ...] = (0.0, 0.0, -math.pi / 3.0) + (0.0,) * 9
+
+GYRO_MODELS = ("body", "euler")
+DETECTOR_MODES = ("nis", "paper")
+PAPER_W_SOURCES = ("measurement", "predicted")
+SCENARIOS = ("cekf1", "ftcekf")
+
+
+class ConfigError(ValueError):
+    """Invalid configuration value; ``field`` names the offending field."""
+
+    def __init__(self, field_name: str, message: str) -> None:
+        super().__init__(f"{field_name}: {message}")
+        self.field = field_name
+
+
+def _finite(name: str, v) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+        raise ConfigError(name, f"must be a real number, got {v!r}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise ConfigError(name, f"must be finite, got {v!r}")
+    return v
+
+
+def _positive(name: str, v) -> float:
+    v = _finite(name, v)
+    if v <= 0.0:
+        raise ConfigError(name, f"must be > 0, got {v!r}")
+    return v
+
+
+def _nonneg(name: str, v) -> float:
+    v = _finite(name, v)
+    if v < 0.0:
+        raise ConfigError(name, f"must be >= 0, got {v!r}")
+    return v
+
+
+def _integer(name: str, v, lo: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or int(v) < lo:
+        raise ConfigError(name, f"must be an integer >= {lo}, got {v!r}")
+    return int(v)
+
+
+def _choice(name: str, v, allowed: tuple[str, ...]) -> str:
+    if v not in allowed:
+        raise ConfigError(name, f"must be one of {', '.join(allowed)}; got {v!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class FilterTuning:
+    """Noise covariances, initial conditions and measurement model of both CEKFs.
+
+    Parameters
+    ----------
+    Q1, Q2, Q3, Q4 : float
+        Process noise per step (eq. (37)) on angles [rad^2], angle rates
+        [(rad/s)^2], position [m^2], velocity [(m/s)^2]; >= 0.
+        Default: Table 5 "not optimized".
+    R1, R2, R3, R4 : float
+        Measurement noise (eqs. (40), (43)): magnetometer [uT^2], gyroscope
+        [(rad/s)^2], GPS position [m^2], GPS velocity [(m/s)^2]; > 0.
+    X0 : tuple of 12 float
+        Initial state estimate [rad, rad/s, m, m/s]; default :data:`X0_PAPER`.
+        phi0, theta0 in (-pi/2, pi/2).
+    P0 : float
+        Initial covariance P0 = P0 * I(12x12) (variance in each state's unit^2); > 0.
+    gyro_model : {"body", "euler"}
+        "body": the gyro measures body rates omega_B = W(phi, theta) eta_dot
+        (physical default); "euler": it measures eta_dot (paper eq. (26)).
+    """
+
+    Q1: float = Q_PRESETS["not_optimized"][0]
+    Q2: float = Q_PRESETS["not_optimized"][1]
+    Q3: float = Q_PRESETS["not_optimized"][2]
+    Q4: float = Q_PRESETS["not_optimized"][3]
+    R1: float = 0.3
+    R2: float = 0.05
+    R3: float = 0.1
+    R4: float = 0.1
+    X0: tuple = field(default=X0_PAPER)
+    P0: float = 0.1
+    gyro_model: str = "body"
+
+    def __post_init__(self) -> None:
+        for name in ("Q1", "Q2", "Q3", "Q4"):
+            object.__setattr__(self, name, _nonneg(name, getattr(self, name)))
+        for name in ("R1", "R2", "R3", "R4", "P0"):
+            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+        try:
+            x0 = tuple(self.X0)
+        except TypeError:
+            raise ConfigError("X0", f"must be a sequence of 12 reals, got {self.X0!r}") from None
+        if len(x0) != 12:
+            raise ConfigError("X0", f"must have 12 entries, got {len(x0)}")
+        x0 = tuple(_finite(f"X0[{i}]", v) for i, v in enumerate(x0))
+        for i in (0, 1):
+            if not -0.5 * math.pi < x0[i] < 0.5 * math.pi:
+                raise ConfigError(f"X0[{i}]", f"must be in (-pi/2, pi/2) rad, got {x0[i]!r}")
+        object.__setattr__(self, "X0", x0)
+        _choice("gyro_model", self.gyro_model, GYRO_MODELS)
+
+    @classmethod
+    def preset(cls, name: str = "not_optimized", **overrides) -> "FilterTuning":
+        """Tuning with the Table 5 Q preset ``name`` ("not_optimized" or "optimized")."""
+        _choice("q_preset", name, tuple(Q_PRESETS))
+        q1, q2, q3, q4 = Q_PRESETS[name]
+        kw = dict(Q1=q1, Q2=q2, Q3=q3, Q4=q4)
+        kw.update(overrides)
+        return cls(**kw)
+
+    def q_diag(self) -> np.ndarray:
+        """Diagonal of Q (eq. (37)), shape (12,), blocks [Q1, Q2, Q3, Q4] x 3."""
+        return np.repeat([self.Q1, self.Q2, self.Q3, self.Q4], 3).astype(float)
+
+    def r_by_channel(self) -> dict[str, float]:
+        """Measurement variance of each channel: mag, gyro, gps_pos, gps_vel."""
+        return {"mag": self.R1, "gyro": self.R2, "gps_pos": self.R3, "gps_vel": self.R4}
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Gyroscope fault detector settings (section 3.2.2 and the NIS default).
+
+    Parameters
+    ----------
+    mode : {"nis", "paper"}
+        "nis" (default): two-sided windowed chi-square test of the normalized
+        innovation squared of the gyro channels plus a stuck-output check.
+        "paper": the printed likelihood of eqs. (45)-(48).
+    window : int
+        NIS window length N [samples]; the window sum is chi2(3N) under H0.
+    pfa_upper : float
+        False-alarm probability of the upper-tail test per evaluation, in (0, 0.5).
+    pfa_lower : float
+        False-alarm probability of the lower-tail ("variance collapse") test, in
+        [0, 0.5); 0 disables it.  Meaningful only when R2 is the true gyro noise
+        variance (a deliberately inflated R2 makes NIS small on a healthy gyro).
+    stuck_count : int
+        A gyro axis repeating a bit-identical reading ``stuck_count`` times in a
+        row fails the test; 0 disables the check.  Must be >= 2 otherwise.
+    persistence : int
+        Consecutive failing tests needed to declare the fault (>= 1).
+    arming_delay_s : float
+        No test is evaluated before this time [s] (start-up convergence from X0).
+    rho : float
+        Penalty rho of eq. (46) (paper mode), > 0.
+    mu : float
+        Threshold mu of eq. (48) (paper mode), > 0.
+    paper_w_source : {"measurement", "predicted"}
+        What enters eq. (46) as w: the gyro reading ("measurement", the reading
+        under which a likelihood rising on a fault makes sense) or the predicted
+        gyro output h_gyro(X_bar) (the text's "predicted angular rate").
+    """
+
+    mode: str = "nis"
+    window: int = 50
+    pfa_upper: float = 1.0e-6
+    pfa_lower: float = 1.0e-6
+    stuck_count: int = 10
+    persistence: int = 3
+    arming_delay_s: float = 5.0
+    rho: float = 0.011
+    mu: float = 3.08125
+    paper_w_source: str = "measurement"
+
+    def __post_init__(self) -> None:
+        _choice("mode", self.mode, DETECTOR_MODES)
+        _choice("paper_w_source", self.paper_w_source, PAPER_W_SOURCES)
+        object.__setattr__(self, "window", _integer("window", self.window, 1))
+        object.__setattr__(self, "persistence", _integer("persistence", self.persistence, 1))
+        sc = _integer("stuck_count", self.stuck_count, 0)
+        if sc == 1:
+            raise ConfigError("stuck_count", "must be 0 (disabled) or an integer >= 2, got 1")
+        object.__setattr__(self, "stuck_count", sc)
+        pu = _finite("pfa_upper", self.pfa_upper)
+        if not 0.0 < pu < 0.5:
+            raise ConfigError("pfa_upper", f"must be in (0, 0.5), got {pu!r}")
+        pl = _finite("pfa_lower", self.pfa_lower)
+        if not 0.0 <= pl < 0.5:
+            raise ConfigError("pfa_lower", f"must be in [0, 0.5) (0 disables), got {pl!r}")
+        object.__setattr__(self, "pfa_upper", pu)
+        object.__setattr__(self, "pfa_lower", pl)
+        ad = _finite("arming_delay_s", self.arming_delay_s)
+        if ad < 0.0:
+            raise ConfigError("arming_delay_s", f"must be >= 0 s, got {ad!r}")
+        object.__setattr__(self, "arming_delay_s", ad)
+        object.__setattr__(self, "rho", _positive("rho", self.rho))
+        object.__setattr__(self, "mu", _positive("mu", self.mu))

@@ -1,0 +1,277 @@
+"""Fault-tolerant CEKF (FTCEKF, section 3.2, Fig. 3): CEKF1 + CEKF2 + gyro fault detector.
+
+Scenario "cekf1" (paper's Scenario 1): CEKF1 alone (gyro always used, no
+switching); the detector still computes its statistic and flag.
+Scenario "ftcekf" (Scenario 2): CEKF1 is active until the detector declares a
+gyro fault, then CEKF2 (magnetometer + GPS, eqs. (42)-(44)) is.
+
+Timing of :meth:`FTCEKF.step` (one call per filter period Ts, the project's
+Gauss-Seidel order plant -> sensors -> estimator -> controller): u is the input
+that was held over the period just ended, [t_{k-1}, t_k], and the readings are
+measurements of the state at its end t_k.  The call (i) projects every running
+filter ahead from t_{k-1} to t_k with u (eqs. (36)-(38)), (ii) screens the
+readings, (iii) forms CEKF1's innovation and S (eq. (45)) and runs the detector
+on them *before* any update, (iv) updates each running filter (eqs. (33)-(35)),
+and (v) switches mode if a fault was just declared.  Afterwards :attr:`x_hat`
+is the active filter's estimate at t_k given z_1..z_k, which the controller
+uses for the command over [t_k, t_{k+1}].  Before the first call the estimate
+is X0 at t_0 = 0.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from plant_fmu.dynamics import QuadrotorModel
+from plant_fmu.params import QuadrotorParams, TABLE4
+from sensors_fmu.models import MAG_FIELD_EARTH_UT
+from estimator_fmu.config import SCENARIOS, ConfigError, DetectorConfig, FilterTuning
+from estimator_fmu.detector import GyroFaultDetector
+from estimator_fmu.ekf import CEKF
+from estimator_fmu.measurement import (AXIS_NAMES, CEKF1_CHANNELS, CEKF2_CHANNELS, MeasurementStack,
+                                       screen_measurements)
+
+STATE_VERSION = 1
+
+
+class FTCEKF:
+    """Fault-tolerant attitude/state estimator of the paper.
+
+    Parameters
+    ----------
+    tuning : FilterTuning
+        Q, R, X0, P0 and gyro model (Table 5, section 4).
+    detector : DetectorConfig
+        Detector mode and thresholds.
+    scenario : {"cekf1", "ftcekf"}
+        Scenario 1 (CEKF1 only) or 2 (FTCEKF with switching).
+    params : QuadrotorParams
+        Parameters of the filter's process model (Table 4 by default; change
+        them for model-mismatch studies).
+    m_earth_uT : array_like, shape (3,)
+        Earth-frame magnetic field the filter assumes [uT].
+
+    Notes
+    -----
+    Keeping CEKF2 warm: in scenario "ftcekf" CEKF2 runs in parallel with CEKF1
+    from t = 0 on the magnetometer and GPS only, and at the switch the output is
+    simply handed over to it.  CEKF2 has never seen a gyro reading, so nothing
+    the failed gyro produced between the onset of the fault and its (possibly
+    late) detection can have reached it, and it is already converged and
+    consistent (its own P) at the switch.  Initialising CEKF2 from CEKF1's
+    state at the switch would import exactly that corruption (after a zero-gyro
+    failure CEKF1 has pulled its rates, then its angles, towards the wrong
+    values for the whole detection delay); copying a stored pre-fault CEKF1
+    state instead would need the unknown onset time and would discard every
+    measurement since.  The price of the parallel filter is a second update
+    and prediction per step.  After the switch CEKF1 keeps running as a shadow
+    so the detector statistic stays available for plotting; it is frozen if
+    it ever becomes non-finite.
+    """
+
+    def __init__(self, tuning: FilterTuning = FilterTuning(), detector: DetectorConfig = DetectorConfig(),
+                 scenario: str = "ftcekf", params: QuadrotorParams = TABLE4,
+                 m_earth_uT=MAG_FIELD_EARTH_UT) -> None:
+        if scenario not in SCENARIOS:
+            raise ConfigError("scenario", f"must be one of {', '.join(SCENARIOS)}; got {scenario!r}")
+        if not isinstance(tuning, FilterTuning):
+            raise ValueError(f"tuning must be a FilterTuning, got {type(tuning).__name__}")
+        if not isinstance(params, QuadrotorParams):
+            raise ValueError(f"params must be a QuadrotorParams, got {type(params).__name__}")
+        self.tuning = tuning
+        self.scenario = scenario
+        self.params = params
+        self.model = QuadrotorModel(params)
+        r = tuning.r_by_channel()
+        q = tuning.q_diag()
+        m_e = tuple(float(v) for v in np.asarray(m_earth_uT, dtype=float))
+        self._m_e = m_e
+        self.cekf1 = CEKF(self.model, MeasurementStack(CEKF1_CHANNELS, r, tuning.gyro_model, m_e),
+                          q, tuning.X0, tuning.P0)
+        self.cekf2 = (CEKF(self.model, MeasurementStack(CEKF2_CHANNELS, r, tuning.gyro_model, m_e),
+                           q, tuning.X0, tuning.P0) if scenario == "ftcekf" else None)
+        self.detector = GyroFaultDetector(detector)
+        g = self.cekf1.stack.offset["gyro"]
+        self._gyro = slice(g, g + 3)
+        self._z = np.zeros(12)
+        self._valid = np.zeros(12)
+        # read-only views of each filter's estimate (the filters update x in place)
+        self._x_views = []
+        for f in (self.cekf1, self.cekf2):
+            v = None
+            if f is not None:
+                v = f.x.view()
+                v.flags.writeable = False
+            self._x_views.append(v)
+        self._n_steps = 0          # filter periods since the time base
+        self._t_base_s = 0.0       # time base [s] (rebased when the period changes)
+        self._dt_s: float | None = None
+        self.active_mode = 1
+        self.skipped: tuple[bool, ...] = (False,) * 12
+
+    # ------------------------------------------------------------------ info
+    @property
+    def time_s(self) -> float:
+        """Time t_k of the current estimate [s] (0 + n Ts from an integer counter)."""
+        return self._t_base_s if self._dt_s is None else self._t_base_s + self._n_steps * self._dt_s
+
+    @property
+    def active(self) -> CEKF:
+        """The filter whose estimate is output (CEKF1 or CEKF2)."""
+        return self.cekf1 if self.active_mode == 1 else self.cekf2
+
+    @property
+    def x_hat(self) -> np.ndarray:
+        """Active estimate, shape (12,) [rad, rad/s, m, m/s] (read-only view)."""
+        return self._x_views[self.active_mode - 1]
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """sqrt(diag P) of the active filter, shape (12,) [rad, rad/s, m, m/s]."""
+        return self.active.sigma
+
+    @property
+    def fault_flag(self) -> bool:
+        """Latched gyro fault declaration."""
+        return self.detector.fault_flag
+
+    @property
+    def statistic(self) -> float:
+        """Detector statistic (window mean NIS, or NL of eq. (47) in paper mode)."""
+        return self.detector.statistic
+
+    @property
+    def detection_time_s(self) -> float | None:
+        """Time at which the fault was declared [s], None if none."""
+        return self.detector.detection_time_s
+
+    @property
+    def skipped_names(self) -> tuple[str, ...]:
+        """Input axes skipped at the last step for a non-finite reading (FMU names)."""
+        return tuple(n for n, s in zip(AXIS_NAMES, self.skipped) if s)
+
+    @property
+    def finite(self) -> bool:
+        """False if the active filter's estimate has become non-finite."""
+        return self.active.healthy
+
+    # ------------------------------------------------------------------ step
+    def step(self, z_mag, z_gyro, z_gps_pos, z_gps_vel, gps_new: bool, u, dt: float,
+             n_predict: int = 1) -> None:
+        """One filter period: project ahead, detect, update, switch (see module doc).
+
+        Parameters
+        ----------
+        z_mag : sequence of 3 float
+            Magnetometer reading at t_k, body frame [uT].
+        z_gyro : sequence of 3 float
+            Gyroscope reading at t_k [rad/s].
+        z_gps_pos, z_gps_vel : sequence of 3 float
+            GPS position [m] and velocity [m/s] at t_k, earth frame.
+        gps_new : bool
+            True when the GPS values are a new sample (else they are not used).
+        u : sequence of 4 float
+            Input U [N, N, N, N.m] held over the prediction [t_{k-1}, t_k].
+        dt : float
+            Filter period Ts [s] (0.01 in the paper).
+        n_predict : int
+            Prediction steps of ``dt`` before the update (> 1 when a
+            communication step spans several filter periods): t_k = t_{k-1} + n_predict dt.
+
+        Raises
+        ------
+        ValueError
+            If ``dt`` is not finite and > 0, ``n_predict`` < 1 or ``u`` is not 4
+            finite values (nothing is changed then).
+        """
+        dt = float(dt)
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f"dt: must be finite and > 0 s, got {dt!r}")
+        if int(n_predict) != n_predict or n_predict < 1:
+            raise ValueError(f"n_predict: must be an integer >= 1, got {n_predict!r}")
+        u_t = tuple(float(v) for v in u)
+        if len(u_t) != 4 or not all(math.isfinite(v) for v in u_t):
+            raise ValueError(f"u: must be 4 finite values [N, N, N, N.m], got {u_t!r}")
+        if self._dt_s is None:
+            self._dt_s = dt
+        elif dt != self._dt_s:
+            self._t_base_s = self.time_s          # re-base the integer counter on the new period
+            self._n_steps = 0
+            self._dt_s = dt
+        f1, f2 = self.cekf1, self.cekf2
+        for _ in range(int(n_predict)):
+            f1.predict(u_t, dt)
+            if f2 is not None:
+                f2.predict(u_t, dt)
+        self._n_steps += int(n_predict)
+        t_k = self.time_s
+
+        z, valid = self._z, self._valid
+        self.skipped = screen_measurements(z_mag, z_gyro, z_gps_pos, z_gps_vel, gps_new, z, valid)
+        if f1.healthy:
+            f1.linearize(z, valid)
+            g = self._gyro
+            # detector on CEKF1's innovation and S (eq. (45)), before the update
+            self.detector.step(t_k, z_gyro, f1.nu[g].tolist(), f1.S[g, g].tolist(), f1.h[g].tolist())
+            f1.update()
+        if f2 is not None and f2.healthy:
+            f2.linearize(z, valid)
+            f2.update()
+        if f2 is not None and self.active_mode == 1 and self.detector.fault_flag:
+            self.active_mode = 2                 # hand over to the warm CEKF2
+
+    # ------------------------------------------------------------------ state
+    def _config_key(self) -> str:
+        return repr((STATE_VERSION, self.tuning, self.detector.config, self.scenario, self.params, self._m_e))
+
+    def get_state(self) -> dict:
+        """Complete internal state, strict-JSON serialisable.
+
+        Both filters' x and P, the detector's window buffer, counters, latch and
+        last readings, the mode, the time counter and the last skip flags, plus a
+        key of the configuration that :meth:`set_state` checks.
+        """
+        return {
+            "version": STATE_VERSION,
+            "config": self._config_key(),
+            "cekf1": self.cekf1.get_state(),
+            "cekf2": None if self.cekf2 is None else self.cekf2.get_state(),
+            "detector": self.detector.get_state(),
+            "n_steps": self._n_steps,
+            "t_base_s": self._t_base_s,
+            "dt_s": self._dt_s,
+            "active_mode": self.active_mode,
+            "skipped": list(self.skipped),
+        }
+
+    def set_state(self, state: dict) -> None:
+        """Restore :meth:`get_state`'s result on an FTCEKF built with the same configuration.
+
+        Raises
+        ------
+        ValueError
+            If the configuration key, version or any entry does not match.
+        """
+        try:
+            if state["version"] != STATE_VERSION or state["config"] != self._config_key():
+                raise ValueError("estimator state was saved by an FTCEKF with another configuration")
+            if (state["cekf2"] is None) != (self.cekf2 is None):
+                raise ValueError("estimator state: CEKF2 presence does not match the scenario")
+            mode = int(state["active_mode"])
+            if mode not in (1, 2) or (mode == 2 and self.cekf2 is None):
+                raise ValueError(f"estimator state: active_mode {mode} invalid for scenario {self.scenario}")
+            skipped = tuple(bool(v) for v in state["skipped"])
+            if len(skipped) != 12:
+                raise ValueError("estimator state: skipped must have 12 flags")
+            self.cekf1.set_state(state["cekf1"])
+            if self.cekf2 is not None:
+                self.cekf2.set_state(state["cekf2"])
+            self.detector.set_state(state["detector"])
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"malformed estimator state: {exc!r}") from exc
+        self._n_steps = int(state["n_steps"])
+        self._t_base_s = float(state["t_base_s"])
+        self._dt_s = None if state["dt_s"] is None else float(state["dt_s"])
+        self.active_mode = mode
+        self.skipped = skipped

@@ -1,0 +1,239 @@
+"""FTCEKF estimator FMU: thin FMI adapter over :class:`estimator_fmu.ftcekf.FTCEKF`.
+
+Per doStep(t, h), in the project's Gauss-Seidel order plant -> sensors ->
+estimator -> controller: the sensor inputs are the readings of the state at
+t + h and the command inputs u1..u4 are the controller's output held over
+[t, t + h].  The core projects ahead over [t, t + h] with that command and
+updates with the readings, so the outputs at t + h are the estimate of the
+state at t + h (see ftcekf.py), which the controller then uses.  h must be an
+integer multiple n of ``step_size_s`` (n predictions, one update).  At
+initialization the outputs are X0 and sqrt(P0).
+"""
+from __future__ import annotations
+
+import math
+
+from fmi_support.slave_base import ProjectSlave, SlaveError
+from plant_fmu.params import STATE_DESCRIPTIONS, STATE_NAMES, STATE_UNITS, QuadrotorParams, TABLE4
+from estimator_fmu.config import (DETECTOR_MODES, GYRO_MODELS, PAPER_W_SOURCES, Q_PRESETS, SCENARIOS,
+                                  X0_PAPER, ConfigError, DetectorConfig, FilterTuning)
+from estimator_fmu.ftcekf import FTCEKF as FTCEKFCore
+
+_Q_CHOICES = tuple(Q_PRESETS) + ("custom",)
+_TUNING = FilterTuning()
+_DETECTOR = DetectorConfig()
+
+#: FMU variable of each configuration field whose name differs.
+_FIELD_TO_VARIABLE = {"mode": "detector_mode", "scenario": "mode"}
+_FIELD_TO_VARIABLE.update({f"X0[{i}]": f"{n}0_hat" for i, n in enumerate(STATE_NAMES)})
+
+_SENSOR_INPUTS = (
+    ("mag_x", "uT", "magnetometer reading, body x"),
+    ("mag_y", "uT", "magnetometer reading, body y"),
+    ("mag_z", "uT", "magnetometer reading, body z"),
+    ("gyro_x", "rad/s", "gyroscope reading, x (body rate p for gyro_model=body, phi_dot for euler)"),
+    ("gyro_y", "rad/s", "gyroscope reading, y (body rate q, or theta_dot)"),
+    ("gyro_z", "rad/s", "gyroscope reading, z (body rate r, or psi_dot)"),
+    ("gps_x", "m", "GPS position x, earth frame"),
+    ("gps_y", "m", "GPS position y, earth frame"),
+    ("gps_z", "m", "GPS position z (up), earth frame"),
+    ("gps_vx", "m/s", "GPS velocity x, earth frame"),
+    ("gps_vy", "m/s", "GPS velocity y, earth frame"),
+    ("gps_vz", "m/s", "GPS velocity z (up), earth frame"),
+)
+
+
+class FTCEKF(ProjectSlave):
+    """Fault-tolerant CEKF attitude/state estimator (section 3.2), one filter period per step."""
+
+    description = ("Fault-tolerant CEKF of Nasri et al. (section 3.2): CEKF1 (magnetometer, gyro, GPS) "
+                   "and CEKF2 (no gyro) on the plant's own model, with a gyro fault detector (chi-square "
+                   "NIS or the paper's likelihood, eqs. 45-48) that switches to CEKF2. Outputs the active "
+                   "filter's estimate at t+h, its standard deviations, the fault flag and mode.")
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        # ---------------------------------------------------------------- inputs
+        for name, unit, desc in _SENSOR_INPUTS:
+            self.real(name, "input", unit=unit, description=desc)
+        self.boolean("gps_new", "input", description="True when the GPS inputs are a new sample "
+                     "(otherwise the GPS rows are not used this step)", start=True)
+        self.real("u1", "input", unit="N", description="total thrust command held over the step",
+                  start=TABLE4.m * TABLE4.g)
+        self.real("u2", "input", unit="N",
+                  description="roll differential thrust command held over the step (torque d*u2)")
+        self.real("u3", "input", unit="N",
+                  description="pitch differential thrust command held over the step (torque d*u3)")
+        self.real("u4", "input", unit="N.m", description="yaw torque command held over the step")
+        # --------------------------------------------------------------- outputs
+        for name, unit, desc in zip(STATE_NAMES, STATE_UNITS, STATE_DESCRIPTIONS):
+            self.real(name + "_hat", "output", unit=unit, description="estimated " + desc)
+        for name, unit, desc in zip(STATE_NAMES, STATE_UNITS, STATE_DESCRIPTIONS):
+            self.real("sigma_" + name, "output", unit=unit, min=0.0,
+                      description=f"standard deviation of the {desc} estimate, sqrt(P_ii) of the active filter")
+        self.boolean("fault_flag", "output", description="gyro fault declared (latched)")
+        self.real("detector_statistic", "output", unit="1",
+                  description="detector statistic: window mean of the gyro NIS (nis mode, 3 when "
+                              "healthy) or NL of eq. 47 (paper mode); 0 before the first step")
+        self.integer("active_mode", "output", description="active filter: 1 = CEKF1, 2 = CEKF2", start=1,
+                     min=1, max=2)
+        self.real("detection_time_s", "output", unit="s",
+                  description="time the gyro fault was declared; -1 if none (yet)", start=-1.0)
+        # ------------------------------------------------------------ parameters
+        self.string("mode", "parameter", start="ftcekf",
+                    description="scenario: cekf1 (CEKF1 only, no switching) or ftcekf (switch to CEKF2)")
+        self.string("q_preset", "parameter", start="not_optimized",
+                    description="process noise: not_optimized or optimized (Table 5), or custom (Q1..Q4)")
+        for name, unit, desc in (("Q1", "rad2", "angles"), ("Q2", "rad2/s2", "angle rates"),
+                                 ("Q3", "m2", "position"), ("Q4", "m2/s2", "velocity")):
+            self.real(name, "parameter", unit=unit, min=0.0, start=getattr(_TUNING, name),
+                      description=f"process noise variance per step on the {desc} "
+                                  f"(used when q_preset = custom)")
+        for name, unit, desc in (("R1", "uT2", "magnetometer"), ("R2", "rad2/s2", "gyroscope"),
+                                 ("R3", "m2", "GPS position"), ("R4", "m2/s2", "GPS velocity")):
+            self.real(name, "parameter", unit=unit, min=0.0, start=getattr(_TUNING, name),
+                      description=f"{desc} measurement noise variance per axis (Table 5), > 0")
+        self.real("P0", "parameter", min=0.0, start=_TUNING.P0,
+                  description="initial covariance P0 * I(12) (variance in each state's unit squared), > 0")
+        for i, (name, unit, desc) in enumerate(zip(STATE_NAMES, STATE_UNITS, STATE_DESCRIPTIONS)):
+            lim = 0.5 * math.pi if i < 2 else None
+            self.real(name + "0_hat", "parameter", unit=unit, start=X0_PAPER[i],
+                      min=-lim if lim else None, max=lim,
+                      description=f"initial estimate X0 of the {desc} (paper: psi -pi/3, others 0)")
+        self.string("gyro_model", "parameter", start=_TUNING.gyro_model,
+                    description="gyro measurement model: body (omega_B = W eta_dot) or euler (eq. 26)")
+        self.string("detector_mode", "parameter", start=_DETECTOR.mode,
+                    description="gyro fault detector: nis (chi-square NIS + stuck check) or paper (eqs. 45-48)")
+        self.real("pfa_upper", "parameter", unit="1", min=0.0, max=0.5, start=_DETECTOR.pfa_upper,
+                  description="NIS upper-tail false-alarm probability per test, in (0, 0.5)")
+        self.real("pfa_lower", "parameter", unit="1", min=0.0, max=0.5, start=_DETECTOR.pfa_lower,
+                  description="NIS lower-tail (variance collapse) false-alarm probability, [0, 0.5), 0 = off")
+        self.integer("window", "parameter", min=1, start=_DETECTOR.window,
+                     description="NIS sliding window length [samples], >= 1")
+        self.integer("persistence", "parameter", min=1, start=_DETECTOR.persistence,
+                     description="consecutive failing tests to declare the fault, >= 1")
+        self.real("arming_delay_s", "parameter", unit="s", min=0.0, start=_DETECTOR.arming_delay_s,
+                  description="no detector test before this time after the start, >= 0")
+        self.integer("stuck_count", "parameter", min=0, start=_DETECTOR.stuck_count,
+                     description="bit-identical consecutive gyro readings that fail the test; 0 = off, else >= 2")
+        self.real("rho", "parameter", unit="1", min=0.0, start=_DETECTOR.rho,
+                  description="penalty rho of eq. 46 (paper mode), > 0")
+        self.real("mu", "parameter", unit="1", min=0.0, start=_DETECTOR.mu,
+                  description="threshold mu of eq. 48 (paper mode), > 0")
+        self.string("paper_w_source", "parameter", start=_DETECTOR.paper_w_source,
+                    description="w in eq. 46 (paper mode): measurement (gyro reading) or predicted (h_gyro(X_bar))")
+        self.real("step_size_s", "parameter", unit="s", min=0.0, start=0.01,
+                  description="filter period Ts; the communication step must be an integer multiple of it")
+        self.real("m", "parameter", unit="kg", min=0.0, start=TABLE4.m,
+                  description="mass in the filter's process model (Table 4; change for mismatch studies)")
+        self.real("Ix", "parameter", unit="kg.m2", min=0.0, start=TABLE4.Ix,
+                  description="inertia about body x in the filter's model")
+        self.real("Iy", "parameter", unit="kg.m2", min=0.0, start=TABLE4.Iy,
+                  description="inertia about body y in the filter's model")
+        self.real("Iz", "parameter", unit="kg.m2", min=0.0, start=TABLE4.Iz,
+                  description="inertia about body z in the filter's model")
+        self.real("drag", "parameter", unit="1", min=0.0, start=1.0,
+                  description="factor on all Table 4 friction/drag coefficients (Kfa*, Kfd*) in the "
+                              "filter's model; 1 = Table 4")
+        self.core: FTCEKFCore | None = None
+        self._logged: set[str] = set()
+        self._t_origin_s: float | None = None
+
+    # ------------------------------------------------------------------ build
+    def _build(self) -> FTCEKFCore:
+        for name in ("m", "Ix", "Iy", "Iz"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v > 0.0):
+                raise SlaveError(f"{name} = {v!r}: must be finite and > 0")
+        drag = float(self.drag)
+        if not (math.isfinite(drag) and drag >= 0.0):
+            raise SlaveError(f"drag = {drag!r}: must be finite and >= 0 (a factor, 1 = Table 4)")
+        ts = float(self.step_size_s)
+        if not (math.isfinite(ts) and ts > 0.0):
+            raise SlaveError(f"step_size_s = {ts!r}: must be finite and > 0 s")
+        for name, allowed in (("mode", SCENARIOS), ("q_preset", _Q_CHOICES), ("gyro_model", GYRO_MODELS),
+                              ("detector_mode", DETECTOR_MODES), ("paper_w_source", PAPER_W_SOURCES)):
+            if getattr(self, name) not in allowed:
+                raise SlaveError(f"{name} = {getattr(self, name)!r}: must be one of {', '.join(allowed)}")
+        try:
+            params = QuadrotorParams(m=float(self.m), Ix=float(self.Ix), Iy=float(self.Iy),
+                                     Iz=float(self.Iz)).scaled(drag=drag)
+            q = (tuple(float(getattr(self, n)) for n in ("Q1", "Q2", "Q3", "Q4"))
+                 if self.q_preset == "custom" else Q_PRESETS[self.q_preset])
+            tuning = FilterTuning(Q1=q[0], Q2=q[1], Q3=q[2], Q4=q[3],
+                                  R1=float(self.R1), R2=float(self.R2), R3=float(self.R3), R4=float(self.R4),
+                                  X0=tuple(float(getattr(self, n + "0_hat")) for n in STATE_NAMES),
+                                  P0=float(self.P0), gyro_model=self.gyro_model)
+            detector = DetectorConfig(mode=self.detector_mode, window=int(self.window),
+                                      pfa_upper=float(self.pfa_upper), pfa_lower=float(self.pfa_lower),
+                                      stuck_count=int(self.stuck_count), persistence=int(self.persistence),
+                                      arming_delay_s=float(self.arming_delay_s), rho=float(self.rho),
+                                      mu=float(self.mu), paper_w_source=self.paper_w_source)
+            return FTCEKFCore(tuning, detector, self.mode, params)
+        except ConfigError as exc:
+            var = _FIELD_TO_VARIABLE.get(exc.field, exc.field)
+            raise SlaveError(f"{var}: {str(exc).split(': ', 1)[1]}") from exc
+        except ValueError as exc:
+            raise SlaveError(f"parameter: {exc}") from exc
+
+    def on_initialize(self) -> None:
+        self.core = self._build()
+        self._logged = set()
+        self._t_origin_s = None
+        self._publish()
+
+    def _publish(self) -> None:
+        core = self.core
+        for name, v in zip(STATE_NAMES, core.x_hat.tolist()):
+            setattr(self, name + "_hat", v)
+        for name, v in zip(STATE_NAMES, core.sigma.tolist()):
+            setattr(self, "sigma_" + name, v)
+        self.fault_flag = bool(core.fault_flag)
+        st = core.statistic
+        self.detector_statistic = st if math.isfinite(st) else 0.0
+        self.active_mode = int(core.active_mode)
+        d = core.detection_time_s
+        self.detection_time_s = -1.0 if d is None else d + (self._t_origin_s or 0.0)
+
+    # ------------------------------------------------------------------ step
+    def on_step(self, t_s: float, h_s: float) -> bool:
+        ts = float(self.step_size_s)
+        n = round(h_s / ts)
+        if n < 1 or abs(n * ts - h_s) > 1e-9 * max(h_s, ts):
+            self.log_discard(f"t = {t_s:.6g} s: communication step h = {h_s!r} s is not an integer "
+                             f"multiple of step_size_s = {ts!r} s")
+            return False
+        if self._t_origin_s is None:
+            self._t_origin_s = float(t_s)
+        core = self.core
+        try:
+            core.step((self.mag_x, self.mag_y, self.mag_z), (self.gyro_x, self.gyro_y, self.gyro_z),
+                      (self.gps_x, self.gps_y, self.gps_z), (self.gps_vx, self.gps_vy, self.gps_vz),
+                      bool(self.gps_new), (self.u1, self.u2, self.u3, self.u4), ts, n_predict=n)
+        except ValueError as exc:
+            self.log_discard(f"t = {t_s:.6g} s: {exc}")
+            return False
+        for name in core.skipped_names:
+            if name not in self._logged:
+                self._logged.add(name)
+                self.log_warning(f"t = {t_s:.6g} s: non-finite {name} reading skipped (this and any later "
+                                 f"non-finite {name} readings are not used; logged once)")
+        if not core.finite:
+            self.log_discard(f"t = {t_s + h_s:.6g} s: the active filter's estimate became non-finite")
+            return False
+        self._publish()
+        return True
+
+    # ------------------------------------------------------------------ state
+    def get_internal_state(self) -> dict:
+        return {"core": self.core.get_state(), "logged": sorted(self._logged),
+                "t_origin_s": self._t_origin_s}
+
+    def set_internal_state(self, state: dict) -> None:
+        try:
+            self.core.set_state(state["core"])
+        except (ValueError, KeyError) as exc:
+            raise SlaveError(f"FMU state: {exc}") from exc
+        self._logged = set(state["logged"])
+        self._t_origin_s = state["t_origin_s"]
+        self._publish()
