@@ -35,6 +35,9 @@ def test_paper_s2_40s_matches_reference(fmu_dir):
             mask = np.ones(len(a), bool) if switch is None else np.abs(ref[:, 0] - switch) > 0.05
             assert np.array_equal(a[mask], b[mask]), name
             continue
+        if name == "time":
+            assert np.array_equal(a, b)
+            continue
         if name.startswith("SMC.u"):
             tol = 1e-6 * np.maximum(1.0, np.abs(b))
         elif name.split(".")[1].removesuffix("_hat") in ("x", "y", "z"):
