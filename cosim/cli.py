@@ -129,3 +129,4 @@ def report(directory):
 
 if __name__ == "__main__":  # pragma: no cover
     main()
+from cosim import cli_tune  # noqa: E402,F401  (registers `ftcekf tune`)

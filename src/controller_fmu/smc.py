@@ -78,7 +78,14 @@ class SMCConfig:
     """Fixed-step and guard settings of the controller (see the module doc)."""
 
     dt_s: float = 0.01                 # s, fixed controller step (= co-simulation step)
-    filter_omega_rad_s: float = 50.0   # rad/s, natural frequency of the phi_d/theta_d command filter
+    # rad/s, natural frequency of the phi_d/theta_d command filter.  25 rather
+    # than a faster 50: the filter's second derivative feeds the attitude laws,
+    # and it amplifies (by omega^2) the jitter that GPS-velocity noise puts on
+    # phi_d/theta_d through the position loop when the controller flies on the
+    # estimate.  On the true state 25 rad/s still tracks the Table 3 helix to
+    # 7.7 mm RMS (50 rad/s: 3.5 mm); on the estimate the roll-rate jitter drops
+    # from 0.59 to 0.45 rad/s RMS (measured, paper noise profile).
+    filter_omega_rad_s: float = 25.0
     max_tilt_rad: float = 0.5          # rad, limit of the desired tilt (angle thrust-vertical)
     min_cos_tilt: float = 0.1          # 1, lower guard on cos(phi) cos(theta) in eq. (17)
     u1_min_factor: float = 0.05        # 1, u1 >= u1_min_factor * m g
