@@ -141,25 +141,28 @@ def _angle_fig(plt, tab, summary, var, title, path):
 
 
 def _error_fig(plt, tab, summary, title, path):
-    fig, ax = plt.subplots(figsize=(8, 3.8))
+    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 5.6), sharex=True,
+                               gridspec_kw={"height_ratios": [1, 1.4]})
     t = tab.t
+    errs = {}
     for label, var, c in (("roll", "phi", "tab:blue"), ("pitch", "theta", "tab:orange"),
                           ("yaw", "psi", "tab:green")):
-        e = np.degrees(wrap(tab[f"FTCEKF.{var}_hat"] - tab[f"Quadrotor.{var}"]))
-        ax.plot(t, e, lw=0.8, color=c, label=f"{label} error")
-    _fault_line(ax, summary.get("fault_time_s"), summary.get("detection_time_s"))
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("estimated - true [deg]")
-    lim = 5.0
-    finite = []
-    for var in ("phi", "theta", "psi"):
-        e = np.degrees(np.abs(wrap(tab[f"FTCEKF.{var}_hat"] - tab[f"Quadrotor.{var}"])))
-        finite.append(e[tab.t >= 3.0] if (tab.t >= 3.0).any() else e)
-    emax = max(float(np.max(f)) if len(f) else 0.0 for f in finite)
-    if emax > lim:
-        ax.set_yscale("symlog", linthresh=1.0)
-    ax.set_title(title + " (first 3 s: convergence from the -60 deg yaw error)")
-    ax.legend(loc="upper right", ncol=3)
+        errs[label] = (np.degrees(wrap(tab[f"FTCEKF.{var}_hat"] - tab[f"Quadrotor.{var}"])), c)
+    for ax in (a, b):
+        for label, (e, c) in errs.items():
+            ax.plot(t, e, lw=0.7, color=c, label=f"{label} error")
+        _fault_line(ax, summary.get("fault_time_s"), summary.get("detection_time_s"))
+        ax.set_ylabel("estimated - true [deg]")
+    a.set_title(title + ": full scale (convergence from the -60 deg yaw error of X0)")
+    late = t >= 3.0
+    lim = 2.0
+    if late.any():
+        lim = max(2.0, min(90.0, 1.1 * max(float(np.percentile(np.abs(e[late]), 99.5))
+                                           for e, _ in errs.values())))
+    b.set_ylim(-lim, lim)
+    b.set_title(f"zoom: t >= 3 s, +-{lim:.1f} deg")
+    b.set_xlabel("time [s]")
+    a.legend(loc="lower right", ncol=3, fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -314,15 +317,15 @@ def write_report(out_dir: Path, echo: Callable[[str], None] = lambda s: None) ->
             paper = PAPER_TABLE5.get((name, w))
             if r is None:
                 continue
-            if paper is None and w not in ("[0,30]", "]30,60]"):
-                continue
             cells = []
             for i, k in enumerate(("roll", "pitch", "yaw", "magnitude")):
                 ours = _f(r[k])
                 cells.append(f"{ours} / {paper[i]:.3f}" if paper else f"{ours} / -")
             L.append(f"| {LABELS[name]} | {w} | " + " | ".join(cells) + " |")
     L.append("")
-    L.append("A window marked n/a was not reached: the flight ended before its end (see the end reasons below).")
+    L.append("[3,30] (not in the paper) leaves out the first 3 s, in which the filter converges from "
+             "X0's -60 deg yaw error. A window marked n/a was not reached: the flight ended before its "
+             "end (see the end reasons below).")
     L.append("")
     L.append("## Fault detection")
     L.append("")

@@ -89,7 +89,7 @@ def test_filter_cost_counts_only_post_failure_samples():
 def test_table2_cheaper_than_bad_gains():
     cost, bounds, _ = make_problem(TuneSpec("controller", horizon_s=5.0, seed=3))
     x2 = cost.point({n: getattr(TABLE2, n) for n in CONTROLLER_PARAMS})
-    assert np.array_equal(x2, np.mean(bounds, axis=1) / 1.25)    # Table 2 inside the [0.5, 2] x box
+    assert np.allclose(x2, np.mean(bounds, axis=1) / 1.25, rtol=1e-14)    # Table 2 inside the [0.5, 2] x box
     assert cost(x2) < cost(x2 / 10.0) / 5.0
 
 
@@ -124,7 +124,7 @@ def test_cli_tiny_controller_run(tmp_path):
     assert np.all(v >= lo) and np.all(v <= hi)
     m = raw["meta"]
     assert (m["seed"], m["wolves"], m["iterations"], m["horizon_s"], m["evaluations"]) == (3, 4, 2, 2.0, 12)
-    assert m["cost"] <= m["cost_table_2"] or m["cost"] > 0      # recorded, a real number
+    assert 0.0 < m["cost"] < 1e5 and 0.0 < m["cost_table_2"] < 1e5 and m["feedback"] == "truth"
     # accepted by apply_tuned: the SMC FMU gets exactly these values
     scn = apply_tuned(load_scenario("paper-s2"), out)
     assert {k: scn.fmu_parameters()["SMC"][k] for k in CONTROLLER_PARAMS} == smc

@@ -75,6 +75,12 @@ class FTCEKF(ProjectSlave):
         self.real("detector_statistic", "output", unit="1",
                   description="detector statistic: window mean of the gyro NIS (nis mode, 3 when "
                               "healthy) or NL of eq. 47 (paper mode); 0 before the first step")
+        self.real("detector_threshold_upper", "output", unit="1", variability="discrete",
+                  description="fault when the statistic is above this: chi-square upper threshold / N "
+                              "(nis mode) or mu (paper mode)")
+        self.real("detector_threshold_lower", "output", unit="1", variability="discrete",
+                  description="nis mode: fault when the statistic is below this (variance collapse; "
+                              "0 when disabled); paper mode: 0 (unused)")
         self.integer("active_mode", "output", description="active filter: 1 = CEKF1, 2 = CEKF2", start=1,
                      min=1, max=2)
         self.real("detection_time_s", "output", unit="s",
@@ -192,6 +198,12 @@ class FTCEKF(ProjectSlave):
         st = core.statistic
         self.detector_statistic = st if math.isfinite(st) else 0.0
         self.active_mode = int(core.active_mode)
+        det = core.detector
+        if det.config.mode == "paper":
+            self.detector_threshold_upper, self.detector_threshold_lower = float(det.config.mu), 0.0
+        else:
+            self.detector_threshold_upper = float(det.upper_mean)
+            self.detector_threshold_lower = float(det.lower_mean) if math.isfinite(det.lower_mean) else 0.0
         d = core.detection_time_s
         self.detection_time_s = -1.0 if d is None else d + (self._t_origin_s or 0.0)
 
