@@ -19,7 +19,7 @@ import numpy as np
 from cosim.results import WINDOWS, Table, read_csv, summarize, wrap, write_json
 
 #: The paper's scenarios, in the order they are run and reported.
-SCENARIOS = ("paper-s1", "paper-s2", "paper-s2-opt", "paper-s1-opt")
+SCENARIOS = ("paper-s1", "paper-s2", "paper-s2-opt", "paper-s1-opt", "gyro-trust-s1", "gyro-trust-s2")
 
 #: Table 5 of the paper [deg]: (roll, pitch, yaw, magnitude)
 PAPER_TABLE5 = {
@@ -36,6 +36,8 @@ LABELS = {
     "paper-s2": "Scenario 2 (FTCEKF), Q not optimized",
     "paper-s2-opt": "Scenario 2 (FTCEKF), Q optimized (paper's GWO values)",
     "paper-s1-opt": "Scenario 1 (CEKF1 only), Q optimized (not in the paper)",
+    "gyro-trust-s1": "Scenario 1, gyro-trusting filter (gyro 0.03 rad/s, R2 = 9e-4; not in the paper)",
+    "gyro-trust-s2": "Scenario 2, gyro-trusting filter (gyro 0.03 rad/s, R2 = 9e-4; not in the paper)",
 }
 FIGURES = {
     "fig05_roll_cekf1.png": "Fig. 5: roll, true vs estimated, CEKF1 only",
@@ -49,6 +51,7 @@ FIGURES = {
     "fig13_attitude_error_ftcekf.png": "Fig. 13: attitude estimation errors, FTCEKF",
     "fig14_rates_ftcekf.png": "Fig. 14: angular rates, true vs estimated, FTCEKF",
     "fig15_trajectory_ftcekf.png": "Fig. 15: 3-D trajectory with the detection point, FTCEKF",
+    "fig16_divergence_gyro_trust.png": "Extra: Scenario 1 vs 2 with a gyro-trusting filter (CEKF1 diverges)",
 }
 REPORT_SECTIONS = ("## Table 5", "## Fault detection", "## Positions", "## Figures",
                    "## Parameters and seed", "## Differences from the paper")
@@ -240,6 +243,30 @@ def _trajectory_fig(plt, tab, summary, path):
     plt.close(fig)
 
 
+def _divergence_fig(plt, runs, path):
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for name, color, lab in (("gyro-trust-s1", "tab:red", "Scenario 1 (CEKF1 only)"),
+                             ("gyro-trust-s2", "tab:blue", "Scenario 2 (FTCEKF)")):
+        tab, s = runs[name]
+        for ax, var, title in zip(axes, ("phi", "theta", "psi"), ("roll", "pitch", "yaw")):
+            e = np.degrees(wrap(tab[f"FTCEKF.{var}_hat"] - tab[f"Quadrotor.{var}"]))
+            end = "" if s.get("completed") else f", crashed at {s.get('end_time_s'):.2f} s"
+            ax.plot(tab.t, e, color=color, lw=0.8, label=lab + end)
+            ax.set_ylabel(f"{title} error [deg]")
+    for ax in axes:
+        ax.axvline(runs["gyro-trust-s1"][1].get("fault_time_s") or 30.0, color="k", ls="--", lw=1,
+                   label="gyro failure")
+        ax.set_ylim(-30, 30)
+    t_end = max(float(runs[n][0].t[-1]) for n in ("gyro-trust-s1", "gyro-trust-s2"))
+    axes[0].set_xlim(20.0, min(t_end, 60.0))
+    axes[0].legend(loc="upper left", fontsize=8)
+    axes[0].set_title("Attitude estimation error with a gyro-trusting filter (gyro 0.03 rad/s, R2 = 9e-4)")
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def draw_figures(out_dir: Path, runs: dict) -> list[Path]:
     plt = _plt()
     fig_dir = out_dir / "figures"
@@ -266,6 +293,9 @@ def draw_figures(out_dir: Path, runs: dict) -> list[Path]:
         _rates_fig(plt, tab, s, fig_dir / "fig14_rates_ftcekf.png")
         _trajectory_fig(plt, tab, s, fig_dir / "fig15_trajectory_ftcekf.png")
         made += [fig_dir / n for n in FIGURES if "ftcekf" in n]
+    if "gyro-trust-s1" in runs and "gyro-trust-s2" in runs:
+        _divergence_fig(plt, runs, fig_dir / "fig16_divergence_gyro_trust.png")
+        made.append(fig_dir / "fig16_divergence_gyro_trust.png")
     return made
 
 
@@ -318,14 +348,16 @@ def write_report(out_dir: Path, echo: Callable[[str], None] = lambda s: None) ->
             if r is None:
                 continue
             cells = []
+            star = "*" if r.get("partial_to_s") is not None else ""
             for i, k in enumerate(("roll", "pitch", "yaw", "magnitude")):
-                ours = _f(r[k])
+                ours = _f(r[k]) + star
                 cells.append(f"{ours} / {paper[i]:.3f}" if paper else f"{ours} / -")
             L.append(f"| {LABELS[name]} | {w} | " + " | ".join(cells) + " |")
     L.append("")
     L.append("[3,30] (not in the paper) leaves out the first 3 s, in which the filter converges from "
              "X0's -60 deg yaw error. A window marked n/a was not reached: the flight ended before its "
-             "end (see the end reasons below).")
+             "end; * marks a window the flight ended inside (RMSE over the part flown, up to the end time "
+             "below).")
     L.append("")
     L.append("## Fault detection")
     L.append("")
@@ -425,23 +457,48 @@ def differences(nums: dict, runs: dict) -> list[str]:
                 "cannot be represented by eqs (1)-(4)) and therefore reports n/a for windows it did not reach.")
         elif r and r["roll"] is not None:
             P.append(
-                f"**Scenario 1 after the failure.** RMSE over ]30,45] is {r['roll']:.2f}/{r['pitch']:.2f}/"
-                f"{r['yaw']:.2f} deg (paper 18.8/20.4/30.8): the estimate degrades after the gyro dies, as in "
-                "the paper; the size of the divergence depends on how the controller and the filter interact "
-                "after the failure, which the paper does not specify.")
+                f"**Scenario 1 after the failure: no divergence with the paper's R2.** RMSE over ]30,45] is "
+                f"{r['roll']:.2f}/{r['pitch']:.2f}/{r['yaw']:.2f} deg against the paper's 18.8/20.4/30.8, and the "
+                "flight completes. The dead gyro (exact zeros) does pull CEKF1's rates towards zero and the "
+                "error roughly doubles, but with R2 = 0.05 (rad/s)^2 (12.8 deg/s, the paper's value, which the "
+                "paper noise profile also uses as the true gyro noise) and a process model equal to the plant "
+                "driven by the known inputs U, the gyro carries too little weight to take the estimate away: "
+                "the magnetometer, the GPS and the model hold it. We did not find a reading of the paper under "
+                "which its printed R2 makes CEKF1 diverge.")
         P.append("")
+        g1, g2 = nums.get("gyro-trust-s1"), nums.get("gyro-trust-s2")
+        if g1 and g2:
+            r1 = g1["rmse_deg"].get("]30,45]") or {}
+            r2 = g2["rmse_deg"].get("]30,60]") or {}
+            pre = g1["rmse_deg"].get("[3,30]") or {}
+            crash = (f"the vehicle leaves the Euler-angle envelope at t = {g1['end_time_s']:.2f} s "
+                     f"({(g1['end_reason'] or '').split(': ')[-1][:90]})") if not g1["completed"] else \
+                "the flight completes"
+            P.append(
+                "**Scenario 1 divergence with a filter that trusts its gyro.** With a gyro of 0.03 rad/s "
+                "(1.7 deg/s) noise and R2 matched to it (9e-4 (rad/s)^2), everything else as in the paper, "
+                f"CEKF1 is more accurate before the failure ([3,30]: {_f(pre.get('roll'))}/{_f(pre.get('pitch'))}/"
+                f"{_f(pre.get('yaw'))} deg) and diverges after it, as the paper describes: "
+                f"{crash}; RMSE over ]30,45] (over the part flown) {_f(r1.get('roll'), 1)}/"
+                f"{_f(r1.get('pitch'), 1)}/{_f(r1.get('yaw'), 1)} deg. FTCEKF declares the fault at "
+                f"{_f(g2.get('detection_time_s'), 2)} s and keeps flying: ]30,60] RMSE {_f(r2.get('roll'))}/"
+                f"{_f(r2.get('pitch'))}/{_f(r2.get('yaw'))} deg (extra figure fig16).")
+            P.append("")
     for key, paper in (("paper-s2", (0.173, 0.291, 1.167)), ("paper-s2-opt", (0.119, 0.241, 0.839))):
         s2 = nums.get(key)
         if not s2:
             continue
         r = s2["rmse_deg"].get("]30,60]")
         if r and r["roll"] is not None:
-            better = all(r[k] <= p for k, p in zip(("roll", "pitch", "yaw"), paper))
+            lower = [k for k, p in zip(("roll", "pitch", "yaw"), paper) if r[k] <= p]
+            higher = [k for k, p in zip(("roll", "pitch", "yaw"), paper) if r[k] > p]
             P.append(
                 f"**{LABELS[key]}, ]30,60] s.** RMSE {r['roll']:.3f}/{r['pitch']:.3f}/{r['yaw']:.3f} deg against "
                 f"the paper's {paper[0]}/{paper[1]}/{paper[2]}: "
-                + ("ours is at or below the paper's on every axis. " if better else
-                   "ours is higher on at least one axis. ")
+                + (f"ours is at or below the paper's on every axis (magnitude {r['magnitude']:.3f} deg). "
+                   if not higher else
+                   f"ours is lower on {', '.join(lower) or 'no axis'} and higher on {', '.join(higher)} "
+                   f"(magnitude {r['magnitude']:.3f} deg). ")
                 + "CEKF2 is run in parallel from t = 0 and so is converged at the hand-over; the switch "
                 "happens "
                 + (f"{s2['detection_delay_s']:.2f} s after the failure" if s2.get("detection_delay_s") is not None

@@ -103,7 +103,8 @@ def rmse_deg(tab: Table, estimator: str = "FTCEKF", plant: str = "Quadrotor") ->
 
     magnitude = sqrt(roll^2 + pitch^2 + yaw^2) of the three RMSEs (it
     reproduces Table 5's "Magnitude of Error" column from its RMSE columns).
-    A window the run did not reach entirely gives None values.
+    A window the run did not reach gives None values; one it ended inside is
+    computed over the part flown and carries ``partial_to_s`` (the end time).
     """
     out = {}
     if f"{estimator}.phi_hat" not in tab:
@@ -113,11 +114,13 @@ def rmse_deg(tab: Table, estimator: str = "FTCEKF", plant: str = "Quadrotor") ->
     t_end = float(t[-1]) if len(t) else 0.0
     for label, a, b, closed in WINDOWS:
         m = window_mask(t, a, b, closed)
-        if t_end < b - 1e-9 or not m.any():
+        if not m.any():
             out[label] = {"roll": None, "pitch": None, "yaw": None, "magnitude": None}
             continue
         vals = {k: float(np.degrees(math.sqrt(float(np.mean(e[m] ** 2))))) for k, e in err.items()}
         vals["magnitude"] = math.sqrt(sum(v * v for v in vals.values()))
+        if t_end < b - 1e-9:
+            vals["partial_to_s"] = t_end   # the flight ended inside the window: RMSE over the part flown
         out[label] = vals
     return out
 

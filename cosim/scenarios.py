@@ -153,6 +153,22 @@ BUILTIN: dict[str, Scenario] = {
         name="paper-s2-opt",
         description="Scenario 2 with the paper's GWO-optimized Q (Table 5)",
         estimator_mode="ftcekf", q_preset="optimized"),
+    # The paper's R2 = 0.05 (rad/s)^2 (12.8 deg/s) gives the gyro so little weight
+    # that CEKF1 survives its failure.  A gyro that is trusted (here a 0.03 rad/s
+    # = 1.7 deg/s noise gyro with R2 matched to it) makes CEKF1 diverge after
+    # the failure as the paper describes, while FTCEKF keeps flying.
+    "gyro-trust-s1": Scenario(
+        name="gyro-trust-s1",
+        description="Scenario 1 with a gyro-trusting filter: gyro noise 0.03 rad/s, R2 = 9e-4 (rad/s)^2",
+        estimator_mode="cekf1", q_preset="not_optimized",
+        parameters={"Sensors": {"noise_profile": "custom", "sigma_gyro_rad_s": 0.03},
+                    "FTCEKF": {"R2": 9e-4}}),
+    "gyro-trust-s2": Scenario(
+        name="gyro-trust-s2",
+        description="Scenario 2 with a gyro-trusting filter: gyro noise 0.03 rad/s, R2 = 9e-4 (rad/s)^2",
+        estimator_mode="ftcekf", q_preset="not_optimized",
+        parameters={"Sensors": {"noise_profile": "custom", "sigma_gyro_rad_s": 0.03},
+                    "FTCEKF": {"R2": 9e-4}}),
     "nominal": Scenario(
         name="nominal", description="FTCEKF, helix, no fault",
         fault=FaultConfig(sensor="none", mode="none")),

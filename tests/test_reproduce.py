@@ -40,12 +40,15 @@ def test_report_table5_equals_recomputed_from_csv(rep):
             if cells[0] != LABELS[name]:
                 continue
             w = cells[1]
+            if w not in ref:      # another table (detection, positions)
+                continue
             ours = [c.split(" / ")[0].strip() for c in cells[2:6]]
             for v, key in zip(ours, ("roll", "pitch", "yaw", "magnitude")):
                 if ref[w][key] is None:
                     assert v == "n/a"
                 else:
-                    assert float(v) == pytest.approx(round(ref[w][key], 3), abs=1.5e-3)
+                    assert v.endswith("*") == (ref[w].get("partial_to_s") is not None)
+                    assert float(v.rstrip("*")) == pytest.approx(round(ref[w][key], 3), abs=1.5e-3)
                     checked += 1
     assert checked >= 4 * 4 * 3
 
