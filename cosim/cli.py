@@ -1,9 +1,18 @@
 """The ``ftcekf`` command line.
 
 Exit codes: 0 done, 1 simulation ended early, 2 bad input.
+
+A process that has loaded a pythonfmu 0.7.0 FMU binary may corrupt its heap
+while exiting (the binary's library destructor resets a C++ static that the
+C++ exit handlers have already destroyed), which turns exit code 0/1/2 into
+134 (SIGABRT) now and then, after every result file has been written.  Run
+from the command line, ``ftcekf`` therefore ends with the Python exit
+handlers followed by ``os._exit(code)`` once an FMU binary is mapped.
 """
 from __future__ import annotations
 
+import atexit
+import os
 import sys
 from pathlib import Path
 
@@ -23,7 +32,47 @@ def _fail(msg: str, code: int = 2):
     sys.exit(code)
 
 
+def _fmu_binaries_loaded() -> bool:
+    """Whether an FMU shared library (``<fmu>/binaries/<platform>/``) is mapped."""
+    try:
+        with open("/proc/self/maps") as f:
+            return "/binaries/linux64/" in f.read()
+    except OSError:          # not Linux: assume so
+        return True
+
+
+def _exit_process(code) -> None:
+    """Leave with ``code`` (SystemExit semantics); skip the C-level exit
+    handlers if an FMU binary is loaded (see the module docstring)."""
+    if code is None:
+        code = 0
+    elif not isinstance(code, int):
+        print(code, file=sys.stderr)
+        code = 1
+    if not _fmu_binaries_loaded():
+        sys.exit(code)
+    try:
+        atexit._run_exitfuncs()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:
+                pass
+        os._exit(code)
+
+
 class _Group(click.Group):
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        if args is not None or not standalone_mode:   # called from Python (CliRunner, tests)
+            return super().main(args, prog_name, complete_var, standalone_mode, **extra)
+        try:
+            super().main(args, prog_name, complete_var, standalone_mode, **extra)
+            code = 0
+        except SystemExit as exc:
+            code = exc.code
+        _exit_process(code)
+
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
@@ -77,7 +126,10 @@ def _overrides(stop_time, seed):
 @click.option("--tuned", type=click.Path(dir_okay=False), default=None,
               help="Parameter override file written by `ftcekf tune`.")
 def run(scenario, out_dir, stop_time, seed, fmu_dir, tuned):
-    """Fly one SCENARIO (paper-s1, paper-s2, ..., or a .toml file) through the FMUs."""
+    """Fly one SCENARIO (paper-s1, paper-s2, ..., a .toml file, or an .ssp archive) through the FMUs."""
+    if scenario.endswith(".ssp"):  # the system, parameters and FMUs of an `ftcekf export-ssp` archive
+        from cosim.cli_interop import run_ssp_command
+        sys.exit(run_ssp_command(scenario, out_dir, stop_time, seed, tuned))
     from cosim.runner import ensure_fmus, run_scenario
     from cosim.scenarios import load_scenario
     scn = load_scenario(scenario, _overrides(stop_time, seed))
@@ -127,6 +179,12 @@ def report(directory):
     click.echo(f"wrote {path}")
 
 
-if __name__ == "__main__":  # pragma: no cover
-    main()
 from cosim import cli_tune  # noqa: E402,F401  (registers `ftcekf tune`)
+from cosim import cli_interop  # noqa: E402,F401  (registers `ftcekf export-ssp`, `ftcekf estimate`)
+from cosim import cli_campaign  # noqa: E402,F401  (registers `ftcekf campaign`)
+
+if __name__ == "__main__":  # pragma: no cover
+    # `python -m cosim.cli`: run the group of the imported module `cosim.cli`,
+    # on which the sub-command modules above registered their commands.
+    from cosim.cli import main as _main
+    _main()

@@ -12,12 +12,19 @@
   variable.
 * Every FMI status is checked; on Discard/Error/Fatal the run stops at that
   step and the result keeps every row computed so far, with the FMU's name, the
-  time and its own log lines in ``end_reason``.
+  time and its own log lines in ``end_reason``; so does an exception in the
+  master itself.  Ctrl-C (SIGINT) is deferred to the next step boundary (see
+  :class:`_DeferredInterrupt`): the run ends with ``completed=False`` and the
+  rows so far, never with a KeyboardInterrupt inside an FMU.
+* Archives are extracted with the zip-slip checks of :mod:`cosim.archive`
+  before the model description is read from the checked copy.
 """
 from __future__ import annotations
 
 import ctypes
 import math
+import signal
+import threading
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +32,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from cosim.archive import extract_fmu, temporary_folder
+from cosim.archive import ArchiveError, extract_fmu, temporary_folder
 from cosim.system import SystemDescription
 
 STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
@@ -65,14 +72,23 @@ class _Instance:
         from fmpy.fmi1 import calloc, free
 
         self.name = name
-        self.md = read_model_description(str(fmu_path))
+        # extract first (zip-slip and modelDescription.xml checks), then read the
+        # model description from the checked copy
         extract_fmu(fmu_path, unzip_dir)
+        try:
+            self.md = read_model_description(str(unzip_dir))
+        except Exception as exc:  # lxml / fmpy validation errors are bare exceptions
+            raise ArchiveError(f"{fmu_path}: invalid modelDescription.xml ({type(exc).__name__}: "
+                               f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+        if self.md.coSimulation is None:
+            raise MasterError(f"{fmu_path}: not a co-simulation FMU (no <CoSimulation> element)")
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.last_log: deque[str] = deque(maxlen=50)
         self.n_errors = 0
 
         def _log(env, inst, status, category, message):
             text = message.decode("utf-8", "replace") if message else ""
+            text = text.removeprefix(f"{name}: ")  # the slaves prefix their instance name
             line = f"[{STATUS[status] if 0 <= status < 6 else status}] {name}: {text}"
             self.last_log.append(line)
             if status >= 3:
@@ -85,10 +101,17 @@ class _Instance:
         self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         self._callbacks.stepFinished = fmi2StepFinishedTYPE()
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(unzip_dir),
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=name)
-        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        try:
+            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(unzip_dir),
+                                 modelIdentifier=self.md.coSimulation.modelIdentifier,
+                                 instanceName=name)
+        except Exception as exc:  # missing or unloadable binary for this platform
+            raise MasterError(f"{fmu_path}: cannot load the FMU's binary ({exc})") from None
+        try:
+            self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        except Exception as exc:
+            log = " | ".join(self.last_log) or "no log message"
+            raise MasterError(f"{name}: fmi2Instantiate failed ({exc}): {log}") from None
         f = self.fmu._functions
         self._do_step = f["fmi2DoStep"]
         self._get_real = f["fmi2GetReal"]
@@ -138,6 +161,43 @@ class _Instance:
             raise _StepFailure(self.name, what, status, t, log)
 
 
+class _DeferredInterrupt:
+    """While a run is stepping, Ctrl-C (SIGINT) only sets a flag that the step
+    loop checks between steps: a KeyboardInterrupt raised inside an FMU's
+    Python code would come back as fmi2Fatal from whichever call it hit (and
+    pythonfmu cannot free a fatal instance).  A second Ctrl-C raises at once.
+    Only installed in the main thread; restores the previous handler."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self._previous = None
+        self._installed = False
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+    def _handler(self, signum, frame) -> None:
+        if self._event.is_set():
+            raise KeyboardInterrupt
+        self._event.set()
+
+    def __enter__(self) -> "_DeferredInterrupt":
+        if threading.current_thread() is threading.main_thread():
+            try:
+                self._previous = signal.getsignal(signal.SIGINT)
+                if self._previous is signal.default_int_handler:
+                    signal.signal(signal.SIGINT, self._handler)
+                    self._installed = True
+            except (ValueError, OSError):  # pragma: no cover - no signals here
+                pass
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._installed:
+            signal.signal(signal.SIGINT, self._previous)
+            self._installed = False
+
+
 class _StepFailure(Exception):
     def __init__(self, instance, what, status, t, log):
         super().__init__(f"{instance} {what} returned {STATUS[status] if 0 <= status < 6 else status} "
@@ -182,7 +242,7 @@ def run_system(system: SystemDescription, fmu_dir: Path, config: MasterConfig,
     if abs(n_steps * h - (config.stop_time_s - t0)) > 1e-9 * max(1.0, config.stop_time_s):
         raise BadParameter(f"stop time {config.stop_time_s} s is not a multiple of the step {h} s")
 
-    with temporary_folder("ftcekf_master_") as tmp:
+    with temporary_folder("ftcekf_master_") as tmp, _DeferredInterrupt() as interrupt:
         insts: dict[str, _Instance] = {}
         try:
             for name in order:
@@ -192,7 +252,7 @@ def run_system(system: SystemDescription, fmu_dir: Path, config: MasterConfig,
                     raise MasterError(f"{fmu_path}: FMU of component {name} not found (run `ftcekf build`)")
                 insts[name] = _Instance(name, fmu_path, tmp / name, sink)
             return _run(system, insts, order, parameters, t0, h, n_steps, config.algorithm,
-                        progress, logs)
+                        progress, logs, interrupt)
         finally:
             for inst in insts.values():
                 if inst.fatal:
@@ -209,7 +269,8 @@ def run_system(system: SystemDescription, fmu_dir: Path, config: MasterConfig,
                     pass
 
 
-def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, logs) -> RunResult:
+def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, logs,
+         interrupt: Optional["_DeferredInterrupt"] = None) -> RunResult:
     # ---------------------------------------------------------- layout the bus
     # Real and Integer/Boolean outputs of every instance, in order.
     kinds = ("Real", "Integer", "Boolean")
@@ -295,7 +356,7 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
     def push(n: str, t: float, src_bus) -> None:
         inst = insts[n]
         for fn, arr, cnt, ptr, idx, buf, k in setters[n]:
-            np.take(src_bus[k], idx, out=buf)
+            src_bus[k].take(idx, out=buf)
             inst.check(fn(inst.c, arr, cnt, ptr), f"fmi2Set{k}", t)
 
     # ---------------------------------------------------------- initialization
@@ -333,9 +394,12 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
     end_reason = ""
     completed = True
     t = t0
+    interrupted = (lambda: False) if interrupt is None else interrupt.is_set
     try:
         for k in range(n_steps):
             t = t0 + k * h
+            if interrupted():
+                raise KeyboardInterrupt
             src = {kk: v.copy() for kk, v in bus.items()} if jacobi else bus
             for n, inst in stepper:
                 push(n, t, src)
@@ -355,6 +419,9 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
         end_reason = str(exc)
     except KeyboardInterrupt:
         completed = False
-        end_reason = f"interrupted by the user at t = {t:.6g} s"
+        end_reason = f"interrupted by the user (SIGINT) at t = {t:.6g} s"
+    except Exception as exc:  # a master-side failure must not lose the rows computed so far
+        completed = False
+        end_reason = f"master error at t = {t:.6g} s: {type(exc).__name__}: {exc}"
     return RunResult(columns, data[:rows], completed, end_reason or "completed",
                      float(data[rows - 1, 0]) if rows else t0, logs, units)

@@ -109,7 +109,7 @@ def test_hover_trajectory_parameters():
     ("switching", "tanh", "switching"),
     ("trajectory", "circle", "trajectory"),
     ("helix_radius", -2.0, "radius"),
-    ("m", 0.0, "m must be > 0"),
+    ("m", 0.0, "m = 0.0: must be > 0"),
     ("filter_omega", 0.0, "filter_omega"),
     ("max_tilt", 2.0, "max_tilt"),
 ])

@@ -34,9 +34,9 @@ def test_bad_parameter_names_variable():
     s = Quadrotor(instance_name="q")
     s.m = -1.0
     s.enter_initialization_mode()
-    with pytest.raises(SlaveError, match="QuadrotorParams.m"):
+    with pytest.raises(SlaveError, match=r"^m = -1.0: must be > 0$"):
         s.exit_initialization_mode()
-    assert any("QuadrotorParams.m" in m.msg for m in s.log_queue)
+    assert any("m = -1.0: must be > 0" in m.msg for m in s.log_queue)
 
 
 def test_wrong_start_time_and_step_rejected():
@@ -58,7 +58,7 @@ def test_in_fmu_mode_errors_are_logged_not_raised():
     s.m = -1.0
     s.enter_initialization_mode()
     s.exit_initialization_mode()  # must not raise through pythonfmu
-    assert any(m.status.name == "error" and "QuadrotorParams.m" in m.msg for m in s.log_queue)
+    assert any(m.status.name == "error" and "m = -1.0: must be > 0" in m.msg for m in s.log_queue)
     assert s.do_step(0.0, 0.01) is False
 
 

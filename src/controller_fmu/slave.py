@@ -10,9 +10,11 @@ doStep must use h = step_size_s (the command filter is discretised for it).
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import fields
 
 from fmi_support.slave_base import UNIT_BASES, ProjectSlave, SlaveError
+from plant_fmu.slave import check_declared, variable_message
 from plant_fmu.params import (PARAM_DESCRIPTIONS, PARAM_UNITS, STATE_DESCRIPTIONS, STATE_NAMES,
                               STATE_UNITS, QuadrotorParams, TABLE4)
 
@@ -27,6 +29,30 @@ def _unit(u: str):
     """``u`` if the base class knows it (UNIT_BASES lacks "rad/s2" at the time of writing:
     the unit is then carried by the description only)."""
     return u if u in UNIT_BASES else None
+
+#: FMU variable of each core configuration field whose name differs
+_FIELD_TO_VARIABLE = {
+    "SMCConfig.dt_s": "step_size_s", "SMCConfig.filter_omega_rad_s": "filter_omega",
+    "SMCConfig.max_tilt_rad": "max_tilt",
+    "HelixReference.radius_m": "helix_radius", "HelixReference.omega_rad_s": "helix_omega",
+    "HelixReference.climb_m_s": "helix_climb_rate", "HelixReference.phase_rad": "helix_phase",
+    "HelixReference.psi_rad": "psi_d_rad",
+    "HelixReference.center_m[0]": "helix_center_x", "HelixReference.center_m[1]": "helix_center_y",
+    "HelixReference.center_m[2]": "helix_center_z",
+    "HoverReference.position_m[0]": "hover_x", "HoverReference.position_m[1]": "hover_y",
+    "HoverReference.position_m[2]": "hover_z",
+}
+
+
+def _message(exc: Exception) -> str:
+    """A core validation message in terms of this FMU's variable names."""
+    msg = str(exc)
+    for field, var in _FIELD_TO_VARIABLE.items():
+        msg = msg.replace(field, var)
+    for prefix in ("SMCGains.", "SMCConfig.", "QuadrotorParams.", "HelixReference.", "HoverReference."):
+        msg = msg.replace(prefix, "")
+    return variable_message(msg)
+
 
 _LOOP_DESC = {"phi": "roll", "theta": "pitch", "psi": "yaw", "x": "x position",
               "y": "y position", "z": "altitude"}
@@ -119,7 +145,7 @@ class SMC(ProjectSlave):
                                          else float(getattr(self, f.name)))
                                 for f in fields(SMCGains)})
         except ValueError as exc:
-            raise SlaveError(f"parameter {exc}") from exc
+            raise SlaveError(_message(exc)) from exc
         if self.trajectory not in TRAJECTORY_CHOICES:
             raise SlaveError(f"trajectory = {self.trajectory!r}: must be one of {TRAJECTORY_CHOICES}")
         try:
@@ -130,17 +156,25 @@ class SMC(ProjectSlave):
                 center_m=(float(self.helix_center_x), float(self.helix_center_y), float(self.helix_center_z)),
                 hover_position_m=(float(self.hover_x), float(self.hover_y), float(self.hover_z)))
         except ValueError as exc:
-            raise SlaveError(f"parameter {exc}") from exc
+            raise SlaveError(_message(exc)) from exc
         try:
             params = QuadrotorParams(**{f.name: float(getattr(self, f.name)) for f in fields(QuadrotorParams)})
         except ValueError as exc:
-            raise SlaveError(f"parameter {exc}") from exc
+            raise SlaveError(_message(exc)) from exc
         try:
             cfg = SMCConfig(dt_s=float(self.step_size_s), filter_omega_rad_s=float(self.filter_omega),
                             max_tilt_rad=float(self.max_tilt), min_cos_tilt=_DEFAULT_CONFIG.min_cos_tilt,
                             u1_min_factor=float(self.u1_min_factor), u1_max_factor=float(self.u1_max_factor))
         except ValueError as exc:
-            raise SlaveError(f"parameter {exc}") from exc
+            raise SlaveError(_message(exc)) from exc
+        # the thrust bounds u1_min/max_factor * m * g divide the law: normal positive numbers
+        mg = params.m * params.g
+        lo, hi = cfg.u1_min_factor * mg, cfg.u1_max_factor * mg
+        if not (lo >= sys.float_info.min and math.isfinite(hi)):
+            raise SlaveError(f"u1_min_factor * m * g = {lo!r} N, u1_max_factor * m * g = {hi!r} N "
+                             f"(m = {params.m!r} kg, g = {params.g!r} m/s2): the thrust bounds must be "
+                             f"finite and > 0")
+        check_declared(self)
         return SMCController(gains, params, ref, cfg)
 
     def _feedback(self) -> list:

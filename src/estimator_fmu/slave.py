@@ -14,12 +14,17 @@ from __future__ import annotations
 import math
 
 from fmi_support.slave_base import ProjectSlave, SlaveError
+from plant_fmu.slave import check_declared
 from plant_fmu.params import STATE_DESCRIPTIONS, STATE_NAMES, STATE_UNITS, QuadrotorParams, TABLE4
 from estimator_fmu.config import (DETECTOR_MODES, GYRO_MODELS, PAPER_W_SOURCES, Q_PRESETS, SCENARIOS,
                                   X0_PAPER, ConfigError, DetectorConfig, FilterTuning)
 from estimator_fmu.ftcekf import FTCEKF as FTCEKFCore
 
 _Q_CHOICES = tuple(Q_PRESETS) + ("custom",)
+#: upper bound on the detector window [samples] (its buffer is allocated at initialization)
+MAX_WINDOW = 100_000
+#: upper bound on h / step_size_s (filter predictions in one doStep): a bound on the work per call
+MAX_PREDICTIONS_PER_STEP = 10_000
 _TUNING = FilterTuning()
 _DETECTOR = DetectorConfig()
 
@@ -114,8 +119,8 @@ class FTCEKF(ProjectSlave):
                   description="NIS upper-tail false-alarm probability per test, in (0, 0.5)")
         self.real("pfa_lower", "parameter", unit="1", min=0.0, max=0.5, start=_DETECTOR.pfa_lower,
                   description="NIS lower-tail (variance collapse) false-alarm probability, [0, 0.5), 0 = off")
-        self.integer("window", "parameter", min=1, start=_DETECTOR.window,
-                     description="NIS sliding window length [samples], >= 1")
+        self.integer("window", "parameter", min=1, max=MAX_WINDOW, start=_DETECTOR.window,
+                     description=f"NIS sliding window length [samples], 1..{MAX_WINDOW}")
         self.integer("persistence", "parameter", min=1, start=_DETECTOR.persistence,
                      description="consecutive failing tests to declare the fault, >= 1")
         self.real("arming_delay_s", "parameter", unit="s", min=0.0, start=_DETECTOR.arming_delay_s,
@@ -147,6 +152,7 @@ class FTCEKF(ProjectSlave):
 
     # ------------------------------------------------------------------ build
     def _build(self) -> FTCEKFCore:
+        check_declared(self, ("window",))       # before the core allocates the window buffer
         for name in ("m", "Ix", "Iy", "Iz"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0.0):
@@ -175,12 +181,15 @@ class FTCEKF(ProjectSlave):
                                       stuck_count=int(self.stuck_count), persistence=int(self.persistence),
                                       arming_delay_s=float(self.arming_delay_s), rho=float(self.rho),
                                       mu=float(self.mu), paper_w_source=self.paper_w_source)
-            return FTCEKFCore(tuning, detector, self.mode, params)
+            core = FTCEKFCore(tuning, detector, self.mode, params)
         except ConfigError as exc:
             var = _FIELD_TO_VARIABLE.get(exc.field, exc.field)
             raise SlaveError(f"{var}: {str(exc).split(': ', 1)[1]}") from exc
         except ValueError as exc:
             raise SlaveError(f"parameter: {exc}") from exc
+        # the parameters the configuration did not use (Q1..Q4 with a preset) must be valid too
+        check_declared(self)
+        return core
 
     def on_initialize(self) -> None:
         self.core = self._build()
@@ -210,7 +219,12 @@ class FTCEKF(ProjectSlave):
     # ------------------------------------------------------------------ step
     def on_step(self, t_s: float, h_s: float) -> bool:
         ts = float(self.step_size_s)
-        n = round(h_s / ts)
+        ratio = h_s / ts
+        if not ratio <= MAX_PREDICTIONS_PER_STEP + 0.5:
+            self.log_discard(f"t = {t_s:.6g} s: communication step h = {h_s!r} s is {ratio:.6g} filter periods "
+                             f"of step_size_s = {ts!r} s; at most {MAX_PREDICTIONS_PER_STEP} allowed")
+            return False
+        n = round(ratio)
         if n < 1 or abs(n * ts - h_s) > 1e-9 * max(h_s, ts):
             self.log_discard(f"t = {t_s:.6g} s: communication step h = {h_s!r} s is not an integer "
                              f"multiple of step_size_s = {ts!r} s")

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import fields
 
 from fmi_support.slave_base import ProjectSlave, SlaveError
@@ -9,6 +10,38 @@ from plant_fmu.params import (INPUT_DESCRIPTIONS, INPUT_NAMES, INPUT_UNITS, PARA
                               PARAM_UNITS, STATE_DESCRIPTIONS, STATE_NAMES, STATE_UNITS,
                               QuadrotorParams, TABLE4)
 from plant_fmu.plant import EndReason, PlantConfig, PlantCore
+
+#: upper bound on the RK4 sub-steps per communication step (a bound on the work per doStep)
+MAX_SUBSTEPS = 1000
+
+_CORE_MSG = re.compile(r"^(?:\w+\.)?(\w+) must be (.*), got (.*)$")
+
+
+def variable_message(exc: Exception) -> str:
+    """A core validation message "QuadrotorParams.m must be > 0, got 0.0" as the
+    FMU variable's: "m = 0.0: must be > 0"."""
+    msg = str(exc)
+    m = _CORE_MSG.match(msg)
+    return f"{m.group(1)} = {m.group(3)}: must be {m.group(2)}" if m else msg
+
+
+def check_declared(slave, names=None) -> None:
+    """Every Real and Integer parameter (or those in ``names``) finite and inside
+    its declared [min, max]; raises SlaveError naming the variable and the range."""
+    for name, meta in slave._meta.items():
+        if meta["causality"] != "parameter" or (names is not None and name not in names):
+            continue
+        v = getattr(slave, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            continue
+        lo, hi = meta["min"], meta["max"]
+        if math.isfinite(v) and (lo is None or v >= lo) and (hi is None or v <= hi):
+            continue
+        rng = (f" in [{lo!r}, {hi!r}]" if lo is not None and hi is not None else
+               f" >= {lo!r}" if lo is not None else f" <= {hi!r}" if hi is not None else "")
+        unit = f" [{meta['unit']}]" if meta["unit"] and meta["unit"] != "1" else ""
+        kind = "an integer" if isinstance(v, int) else "a finite number"
+        raise SlaveError(f"{name} = {v!r}: must be {kind}{rng}{unit}")
 
 
 class Quadrotor(ProjectSlave):
@@ -36,23 +69,34 @@ class Quadrotor(ProjectSlave):
         self.real("wind_x", "input", unit="m/s", description="wind (air velocity) x, earth frame")
         self.real("wind_y", "input", unit="m/s", description="wind (air velocity) y, earth frame")
         self.real("wind_z", "input", unit="m/s", description="wind (air velocity) z, earth frame")
-        self.integer("n_substeps", "parameter", start=4, min=1,
-                     description="RK4 sub-steps per communication step")
+        self.integer("n_substeps", "parameter", start=4, min=1, max=MAX_SUBSTEPS,
+                     description=f"RK4 sub-steps per communication step, 1..{MAX_SUBSTEPS}")
         self.core: PlantCore | None = None
 
     def on_initialize(self) -> None:
         try:
             params = QuadrotorParams(**{f.name: float(getattr(self, f.name)) for f in fields(QuadrotorParams)})
         except ValueError as exc:
-            raise SlaveError(f"parameter {exc}") from exc
-        if int(self.n_substeps) < 1:
-            raise SlaveError(f"n_substeps = {self.n_substeps}: must be an integer >= 1")
+            raise SlaveError(variable_message(exc)) from exc
+        if not 1 <= int(self.n_substeps) <= MAX_SUBSTEPS:
+            raise SlaveError(f"n_substeps = {self.n_substeps}: must be an integer in [1, {MAX_SUBSTEPS}]")
+        config = PlantConfig(n_substeps=int(self.n_substeps))
         x0 = [float(getattr(self, n + "_0")) for n in STATE_NAMES]
-        for n, v in zip(STATE_NAMES, x0):
-            if not math.isfinite(v):
-                raise SlaveError(f"{n}_0 = {v}: must be finite")
+        limits = ((config.max_rate_rad_s, "rad/s"), (config.max_distance_m, "m"), (config.max_speed_m_s, "m/s"))
+        for i, (n, v) in enumerate(zip(STATE_NAMES, x0)):
+            if i < 2:
+                if not (math.isfinite(v) and -0.5 * math.pi < v < 0.5 * math.pi):
+                    raise SlaveError(f"{n}_0 = {v!r}: must be in (-pi/2, pi/2) rad (Euler angles singular)")
+            elif i == 2:
+                if not math.isfinite(v):
+                    raise SlaveError(f"{n}_0 = {v!r}: must be a finite number [rad]")
+            else:
+                lim, unit = limits[(i - 3) // 3]
+                if not (math.isfinite(v) and abs(v) <= lim):
+                    raise SlaveError(f"{n}_0 = {v!r}: must be in [-{lim:g}, {lim:g}] {unit} (plant envelope)")
+        check_declared(self)
         try:
-            self.core = PlantCore(params, x0, PlantConfig(n_substeps=int(self.n_substeps)))
+            self.core = PlantCore(params, x0, config)
         except ValueError as exc:
             raise SlaveError(str(exc)) from exc
         self._publish()

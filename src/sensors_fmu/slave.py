@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 
 from fmi_support.slave_base import ProjectSlave, SlaveError
+from plant_fmu.slave import check_declared
 from sensors_fmu.core import SensorSuite
 from sensors_fmu.faults import AXES, FAULT_MODES, SENSORS, FaultSpec
 from sensors_fmu.models import GYRO_MODELS, NOISE_PROFILES, PAPER_PROFILE, NoiseProfile
@@ -114,6 +115,7 @@ class Sensors(ProjectSlave):
         self.real("step_size_s", "parameter", unit="s", start=0.01, min=0.0,
                   description="simulation step; every communication step must equal it")
         self.core: SensorSuite | None = None
+        self._nan_ok: frozenset = frozenset()
         self._step = 0
 
     # ---------------------------------------------------------------- build
@@ -159,16 +161,33 @@ class Sensors(ProjectSlave):
                              probability=float(self.fault_probability))
         except ValueError as exc:
             raise SlaveError(str(exc).replace("FaultSpec.", "fault_")) from exc
+        check_declared(self)
         try:
             return SensorSuite(profile, gyro_model=self.gyro_model,
                                gps_rate_hz=None if rate == 0.0 else rate, dt_s=h,
                                faults=[spec], seed=seed)
         except ValueError as exc:
-            raise SlaveError(str(exc)) from exc
+            raise SlaveError(str(exc).replace("dt_s", "step_size_s")) from exc
+        except ArithmeticError as exc:  # e.g. a denormal rate or step: 1/x overflows
+            raise SlaveError(f"gps_rate_hz = {rate!r} Hz, step_size_s = {h!r} s: the GPS period "
+                             f"1/gps_rate_hz must be an integer multiple of step_size_s "
+                             f"({type(exc).__name__}: {exc})") from exc
 
     def _inputs(self) -> list[float]:
         return [self.phi, self.theta, self.psi, self.phi_dot, self.theta_dot, self.psi_dot,
                 self.x, self.y, self.z, self.x_dot, self.y_dot, self.z_dot]
+
+    def _nan_fault_outputs(self) -> frozenset:
+        """Output indices a "nan" fault sets to NaN by design (the simulated failure)."""
+        if self.fault_mode != "nan":
+            return frozenset()
+        s = SENSORS.index(self.fault_sensor)
+        return frozenset(3 * s + AXES.index(c) for c in self.fault_axes)
+
+    def _bad_outputs(self) -> list[str]:
+        """Names of the non-finite outputs that no "nan" fault explains."""
+        return [OUTPUTS[i][0] for i, v in enumerate(self.core.outputs.tolist())
+                if not math.isfinite(v) and i not in self._nan_ok]
 
     def _publish(self) -> None:
         (self.mag_x, self.mag_y, self.mag_z, self.gyro_x, self.gyro_y, self.gyro_z,
@@ -178,12 +197,16 @@ class Sensors(ProjectSlave):
     # ------------------------------------------------------------ life cycle
     def on_initialize(self) -> None:
         self.core = self._build_core()
+        self._nan_ok = self._nan_fault_outputs()
         self._step = 0
         x = self._inputs()
-        if not math.isfinite(math.fsum(x)):
+        if not all(map(math.isfinite, x)):
             bad = [n for (n, _, _), v in zip(INPUTS, x) if not math.isfinite(v)]
             raise SlaveError(f"inputs {bad}: must be finite at initialization")
         self.core.measure(x, 0)
+        bad = self._bad_outputs()
+        if bad:
+            raise SlaveError(f"inputs {x}: outputs {bad} are not finite (inputs out of range)")
         self._publish()
 
     def on_step(self, t_s: float, h_s: float) -> bool:
@@ -196,6 +219,12 @@ class Sensors(ProjectSlave):
             self.log_discard(f"t = {t_s + h_s:.6g} s: non-finite inputs {bad}")
             return False
         self.core.measure(x, self._step + 1)
+        if not math.isfinite(sum(self.core.outputs.tolist())):
+            bad = self._bad_outputs()
+            if bad:
+                self.log_discard(f"t = {t_s + h_s:.6g} s: outputs {bad} are not finite "
+                                 f"(inputs out of range: {x})")
+                return False
         self._step += 1
         self._publish()
         return True
@@ -212,5 +241,6 @@ class Sensors(ProjectSlave):
         except (KeyError, TypeError, ValueError) as exc:
             raise SlaveError(f"cannot restore the sensor state: {exc}") from exc
         self.core = core
+        self._nan_ok = self._nan_fault_outputs()
         self._step = int(state["step"])
         self._publish()
