@@ -41,7 +41,10 @@ The normalized innovation squared of the gyro channels,
     NIS_k = nu_g^T S_g^-1 nu_g  ~  chi2(3)     (consistent filter, healthy gyro),
 
 is summed over a sliding window of N samples (sum ~ chi2(3N)) and tested on
-both tails with thresholds from ``scipy.stats.chi2`` computed once:
+both tails with chi-square quantiles computed once (``scipy.special.chdtri`` and
+``gammaincinv``: the functions behind ``scipy.stats.chi2.isf``/``ppf``, which
+give the same values without the second of import time ``scipy.stats`` costs
+every process that loads the FMU):
 
 * upper tail (P = pfa_upper): bias, garbage, a noise increase, or a dead gyro
   whose true rates are large compared with the noise;
@@ -68,7 +71,7 @@ from __future__ import annotations
 
 import math
 
-from scipy.stats import chi2
+from scipy.special import chdtri, gammaincinv
 
 from estimator_fmu.config import DetectorConfig
 
@@ -171,8 +174,10 @@ class GyroFaultDetector:
         n = config.window
         dof = 3 * n
         # thresholds on the window sum of NIS ~ chi2(3N), computed once
-        self.upper_threshold = float(chi2.isf(config.pfa_upper, dof))
-        self.lower_threshold = float(chi2.ppf(config.pfa_lower, dof)) if config.pfa_lower > 0.0 else -math.inf
+        # upper: chi2.isf(pfa_upper, 3N); lower: chi2.ppf(pfa_lower, 3N) = 2 P^-1(3N/2, pfa_lower)
+        self.upper_threshold = float(chdtri(dof, config.pfa_upper))
+        self.lower_threshold = (float(2.0 * gammaincinv(0.5 * dof, config.pfa_lower))
+                                if config.pfa_lower > 0.0 else -math.inf)
         self.upper_mean = self.upper_threshold / n
         self.lower_mean = self.lower_threshold / n
         self._n = n
@@ -215,21 +220,20 @@ class GyroFaultDetector:
             Predicted gyro output h_gyro(X_bar) [rad/s].
         """
         z = [float(z_gyro[0]), float(z_gyro[1]), float(z_gyro[2])]
-        finite = [math.isfinite(v) for v in z]
-        bad = not (finite[0] and finite[1] and finite[2])
-        reasons = []
-        # stuck-output run lengths (bit-identical consecutive readings per axis)
         last, run = self._last, self._run
-        for i in range(3):
-            if not finite[i]:
+        bad = False
+        # stuck-output run lengths (bit-identical consecutive readings per axis)
+        for i in (0, 1, 2):
+            v = z[i]
+            if not math.isfinite(v):
                 run[i] = 0
-            elif z[i] == last[i]:
+                bad = True
+            elif v == last[i]:
                 run[i] += 1
             else:
                 run[i] = 1
-            last[i] = z[i]
-        if bad:
-            reasons.append("nan")
+            last[i] = v
+        reasons = ["nan"] if bad else []
         if self._paper:
             w = z if self._w_meas else h_gyro
             nl, self.likelihood = paper_likelihood(w, S_gyro, self.config.rho)
@@ -255,7 +259,8 @@ class GyroFaultDetector:
                             reasons.append("nis_upper")
                         elif wsum < self.lower_threshold:
                             reasons.append("nis_lower")
-            if self._stuck and max(run) >= self._stuck:
+            st = self._stuck
+            if st and (run[0] >= st or run[1] >= st or run[2] >= st):
                 reasons.append("stuck")
         armed = t_s >= self._arm_s - 1e-9
         self.failing = armed and bool(reasons)

@@ -10,25 +10,41 @@ X_bar = f(X_hat, U) is one classical RK4 step of
 transition matrix is Phi = I + Ts df/dX with the model's analytic Jacobian
 (eq. (38)).  The filter knows no wind.
 
-Hot path: every array the filter touches per step is preallocated at
-construction; products are written with ``out=``; the innovation covariance
-is factorised by LAPACK Cholesky (``dpotrf``/``dpotrs``, the routines behind
-``scipy.linalg.cho_factor``/``cho_solve`` without their per-call checks).
-Nothing is inverted.
+Hot path (a 12-state filter: every numpy call costs ~1 us of overhead, far
+more than its flops, so the number of calls per step is what counts):
+
+* every array the filter touches per step is preallocated at construction,
+  products are ``np.dot(a, b, out)`` with positional arguments (no keyword
+  parsing), transposes are views made once;
+* Phi = I + Ts df/dX has a fixed sparsity: its constant entries are written
+  once per Ts and only the 17 state-dependent ones
+  (:data:`plant_fmu.dynamics.JAC_ROWS`/``JAC_COLS``) are put each step, in
+  one call;
+* the innovation covariance is factorised and solved by one LAPACK Cholesky
+  call (``dposv`` = ``dpotrf`` + ``dpotrs``, the routines behind
+  ``scipy.linalg.cho_factor``/``cho_solve`` without their per-call checks,
+  arguments positional).  Nothing is inverted;
+* x and P live in one buffer, so the health check is one reduction.
+
+These are the same floating-point operations as the textbook form, in the
+same order: the results are bit-identical to it.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
-from scipy.linalg.lapack import dpotrf, dpotrs
+from scipy.linalg.lapack import dposv
 
-from plant_fmu.dynamics import QuadrotorModel, wrap_angle
+from plant_fmu.dynamics import JAC_COLS, JAC_CONST_COLS, JAC_CONST_ROWS, JAC_ROWS, QuadrotorModel, wrap_angle
 from estimator_fmu.measurement import MeasurementStack
 
 N_X = 12
 _EYE12 = np.eye(N_X)
 _EYE12.flags.writeable = False
+#: flat indices (row * 12 + col) of the state-dependent entries of Phi
+_PHI_FLAT = np.array([i * N_X + j for i, j in zip(JAC_ROWS, JAC_COLS)], dtype=np.intp)
+_HALF = np.array(0.5)
 
 
 def _enc(v: float):
@@ -80,13 +96,21 @@ class CEKF:
         self.r_diag = stack.r_diag
         self._Q = np.diag(self.q_diag)        # Q_k (eq. (37)), (12, 12)
         self._R = np.diag(self.r_diag)        # R_k (eq. (40) / (43)), (m, m)
-        self.x = np.array(x0, dtype=float)
-        if self.x.shape != (N_X,) or not np.all(np.isfinite(self.x)):
+        # x and P share one buffer: one reduction checks both for non-finite values
+        self._xP = np.zeros(N_X + N_X * N_X)
+        self._x = self._xP[:N_X]
+        self._P = self._xP[N_X:].reshape(N_X, N_X)
+        x0a = np.array(x0, dtype=float)
+        if x0a.shape != (N_X,) or not np.all(np.isfinite(x0a)):
             raise ValueError(f"x0: must be 12 finite values, got {x0!r}")
+        self._x[:] = x0a
         p0 = np.asarray(p0, dtype=float)
-        self.P = p0 * np.eye(N_X) if p0.ndim == 0 else np.array(p0, dtype=float)
-        if self.P.shape != (N_X, N_X) or not np.all(np.isfinite(self.P)):
+        p0a = p0 * np.eye(N_X) if p0.ndim == 0 else np.array(p0, dtype=float)
+        if p0a.shape != (N_X, N_X) or not np.all(np.isfinite(p0a)):
             raise ValueError("p0: must be a finite scalar or (12, 12) array")
+        self._P[:] = p0a
+        self._ones = np.ones(self._xP.size)
+        self._P_diag = self._xP[N_X::N_X + 1]     # view of diag(P)
         self.healthy = True
         self.update_ok = True       # False if S was not positive definite at the last update
         # measurement buffers
@@ -97,17 +121,29 @@ class CEKF:
         self.nu = np.zeros(m)
         self._H_full = stack.new_jacobian()   # dh/dX with constant entries, (m, 12)
         self.H = np.zeros((m, N_X))           # effective H: skipped rows zeroed, eq. (39)/(42)
+        self._HT = self.H.T
         self.S = np.zeros((m, m))
         self._HP = np.zeros((m, N_X))
         self._KR = np.zeros((N_X, m))
         self._dx = np.zeros(N_X)
         # 12 x 12 work arrays
-        self._J = np.zeros((N_X, N_X))
         self._Phi = np.zeros((N_X, N_X))
+        self._PhiT = self._Phi.T
+        self._phi_dt: float | None = None      # Ts for which the constant entries of Phi are set
         self._A = np.zeros((N_X, N_X))
+        self._AT = self._A.T
+        self._PT = self._P.T
         self._T = np.zeros((N_X, N_X))
         self._T2 = np.zeros((N_X, N_X))
         self._linearized = False
+
+    def _set_phi_constants(self, dt_s: float) -> None:
+        """Phi = Ts J + I with J's constant entries (its state-dependent ones are put each step)."""
+        J = np.zeros((N_X, N_X))
+        J[JAC_CONST_ROWS, JAC_CONST_COLS] = self.model.jacobian_constants()
+        np.multiply(J, dt_s, out=self._Phi)
+        np.add(self._Phi, _EYE12, out=self._Phi)
+        self._phi_dt = dt_s
 
     # ------------------------------------------------------------------ predict
     def predict(self, u, dt_s: float) -> None:
@@ -118,15 +154,20 @@ class CEKF:
         """
         if not self.healthy:
             return
-        u_t = (float(u[0]), float(u[1]), float(u[2]), float(u[3]))
-        x = self.x
-        # eq. (38): Phi_k = I + Ts df/dX evaluated at X_hat_k (before x is overwritten)
-        J = self.model.jacobian(x, u_t, out=self._J)
-        Phi = np.multiply(J, dt_s, out=self._Phi)
-        np.add(Phi, _EYE12, out=Phi)
-        # eq. (36): X_bar_{k+1} = f(X_hat_k, U_k), one RK4 step of the plant model over Ts
+        u1, u2, u3, u4 = float(u[0]), float(u[1]), float(u[2]), float(u[3])
+        x = self._x
+        s = x.tolist()
+        model = self.model
+        Phi = self._Phi
+        if dt_s != self._phi_dt:
+            self._set_phi_constants(dt_s)
         try:
-            s = self.model.rk4_tuple(tuple(x.tolist()), u_t, dt_s, 1)
+            ob = model.omega_bar(u1, u2, u3, u4)
+            # eq. (38): Phi_k = I + Ts df/dX evaluated at X_hat_k (before x is overwritten);
+            # only the state-dependent entries change: Phi_ij = Ts J_ij (+ 1 on the diagonal)
+            Phi.put(_PHI_FLAT, model.jacobian_entries(s[0], s[1], s[2], s[3], s[4], s[5], u1, ob, dt_s, 1.0))
+            # eq. (36): X_bar_{k+1} = f(X_hat_k, U_k), one RK4 step of the plant model over Ts
+            s = model.rk4_tuple(s, (u1, u2, u3, u4), dt_s, 1)
         except (ValueError, OverflowError):     # math.cos(inf) etc.: the estimate has diverged
             self.healthy = False
             return
@@ -134,14 +175,15 @@ class CEKF:
         if not -math.pi <= s[2] < math.pi:    # wrap psi only when it leaves [-pi, pi): no round-off otherwise
             x[2] = wrap_angle(s[2])
         # eq. (37): P_bar_{k+1} = Phi_k P_hat_k Phi_k^T + Q_k
-        P = self.P
-        np.matmul(Phi, P, out=self._T)
-        np.matmul(self._T, Phi.T, out=P)
-        np.add(P, self._Q, out=P)
+        P = self._P
+        np.dot(Phi, P, self._T)
+        np.dot(self._T, self._PhiT, P)
+        np.add(P, self._Q, P)
         # (P is symmetrised once per cycle, after the update; the asymmetry left by
         # the two products here is at round-off level and dpotrf reads one triangle.)
         self._linearized = False
-        self._check_health()
+        if not math.isfinite(float(np.dot(self._xP, self._ones))):     # _check_health()
+            self.healthy = False
 
     # ------------------------------------------------------------------ update
     def linearize(self, z_full: np.ndarray, valid_full: np.ndarray) -> None:
@@ -159,17 +201,17 @@ class CEKF:
         """
         st = self.stack
         st.gather(z_full, valid_full, self.z, self.mask)
-        st.evaluate(self.x, self.h, self._H_full)
-        mask = self.mask
+        st.evaluate(self._x, self.h, self._H_full)
+        nu = self.nu
         # innovation Z_k - h(X_bar_k) (eq. (34)), zero on skipped rows
-        np.subtract(self.z, self.h, out=self.nu)
-        self.nu *= mask
+        np.subtract(self.z, self.h, nu)
+        np.multiply(nu, self.mask, nu)
         # H_k (eq. (39) / (42)) with skipped rows zeroed
-        np.multiply(self._H_full, self._mask_col, out=self.H)
+        np.multiply(self._H_full, self._mask_col, self.H)
         # S_k = H_k P_bar_k H_k^T + R_k (eqs. (33), (45))
-        np.matmul(self.H, self.P, out=self._HP)
-        np.matmul(self._HP, self.H.T, out=self.S)
-        np.add(self.S, self._R, out=self.S)
+        np.dot(self.H, self._P, self._HP)
+        np.dot(self._HP, self._HT, self.S)
+        np.add(self.S, self._R, self.S)
         self._linearized = True
 
     def update(self) -> bool:
@@ -183,21 +225,20 @@ class CEKF:
         self._linearized = False
         if not self.healthy:
             return False
-        # Cholesky S = U^T U (upper factor); S is symmetric PD when P is PSD and R > 0
-        c, info = dpotrf(self.S, lower=0, clean=0, overwrite_a=0)
-        if info == 0:
-            # eq. (33): K_k = P_bar H^T (H P_bar H^T + R)^-1, as K^T = S^-1 (H P_bar) by cho_solve
-            KT, info = dpotrs(c, self._HP, lower=0, overwrite_b=0)
+        # Cholesky S = U^T U (upper factor); S is symmetric PD when P is PSD and R > 0.
+        # eq. (33): K_k = P_bar H^T (H P_bar H^T + R)^-1, as K^T = S^-1 (H P_bar) by
+        # dposv (dpotrf + dpotrs; arguments: lower=0, overwrite_a=0, overwrite_b=0)
+        _c, KT, info = dposv(self.S, self._HP, 0, 0, 0)
         if info != 0:
             self.update_ok = False
             self._check_health()
             return False
         K = KT.T
         # eq. (34): X_hat = X_bar + K_k (Z_k - H_k X_bar)  (EKF: the innovation uses h(X_bar))
-        np.matmul(K, self.nu, out=self._dx)
-        x = self.x
-        x += self._dx
-        psi = float(x[2])
+        np.dot(K, self.nu, self._dx)
+        x = self._x
+        np.add(x, self._dx, x)
+        psi = x.item(2)
         if not -math.pi <= psi < math.pi:
             x[2] = wrap_angle(psi)
         # eq. (35) in Joseph form: P_hat = (I - K H) P_bar (I - K H)^T + K R K^T.
@@ -205,43 +246,64 @@ class CEKF:
         # loses symmetry and positive semi-definiteness under round-off (it is a
         # difference of two nearly equal matrices); the Joseph form is a sum of two
         # congruences, symmetric PSD by construction for any K.
-        A = np.matmul(K, self.H, out=self._A)
-        np.subtract(_EYE12, A, out=A)
-        P = self.P
-        np.matmul(A, P, out=self._T)
-        np.matmul(self._T, A.T, out=P)
-        np.multiply(K, self.r_diag, out=self._KR)       # K R (R diagonal)
-        np.matmul(self._KR, KT, out=self._T2)           # K R K^T
-        P += self._T2
-        self._symmetrize()
+        A = self._A
+        np.dot(K, self.H, A)
+        np.subtract(_EYE12, A, A)
+        P = self._P
+        np.dot(A, P, self._T)
+        np.dot(self._T, self._AT, P)
+        np.multiply(K, self.r_diag, self._KR)       # K R (R diagonal)
+        np.dot(self._KR, KT, self._T2)              # K R K^T
+        np.add(P, self._T2, P)
+        # symmetrise, P <- (P + P^T) / 2 (as _symmetrize), and check health (as _check_health)
+        np.add(P, self._PT, self._T)
+        np.multiply(self._T, _HALF, P)
         self.update_ok = True
-        self._check_health()
+        if not math.isfinite(float(np.dot(self._xP, self._ones))):
+            self.healthy = False
         return True
 
     # ------------------------------------------------------------------ helpers
+    @property
+    def x(self) -> np.ndarray:
+        """Current estimate, shape (12,) (a view of the filter's buffer; assigning copies in place)."""
+        return self._x
+
+    @x.setter
+    def x(self, value) -> None:
+        self._x[:] = value
+
+    @property
+    def P(self) -> np.ndarray:
+        """Its covariance, shape (12, 12) (a view of the filter's buffer; assigning copies in place)."""
+        return self._P
+
+    @P.setter
+    def P(self, value) -> None:
+        self._P[...] = value
+
     def _symmetrize(self) -> None:
         """P <- (P + P^T) / 2 in place."""
-        P = self.P
-        np.add(P, P.T, out=self._T)
-        np.multiply(self._T, 0.5, out=P)
+        np.add(self._P, self._PT, self._T)
+        np.multiply(self._T, _HALF, self._P)
 
     def _check_health(self) -> None:
-        # After each prediction and update.  A NaN/inf anywhere in P reaches its
-        # sum; one in x reaches x's sum.
-        if not math.isfinite(float(self.x.sum()) + float(self.P.sum())):
+        # After each prediction and update.  A NaN/inf anywhere in x or P reaches
+        # the sum of their shared buffer (a dot with ones: one BLAS call).
+        if not math.isfinite(float(np.dot(self._xP, self._ones))):
             self.healthy = False
 
     @property
     def sigma(self) -> np.ndarray:
         """Standard deviations sqrt(diag P), shape (12,) [rad, rad/s, m, m/s]."""
-        return np.sqrt(np.maximum(np.diagonal(self.P), 0.0))
+        return np.sqrt(np.maximum(self._P_diag, 0.0))
 
     # ------------------------------------------------------------------ state
     def get_state(self) -> dict:
         """x, P and health flags as strict-JSON lists (exact float round trip;
         non-finite values, possible only once unhealthy, as strings)."""
-        return {"x": [_enc(v) for v in self.x.tolist()],
-                "P": [[_enc(v) for v in row] for row in self.P.tolist()],
+        return {"x": [_enc(v) for v in self._x.tolist()],
+                "P": [[_enc(v) for v in row] for row in self._P.tolist()],
                 "healthy": bool(self.healthy), "update_ok": bool(self.update_ok)}
 
     def set_state(self, state: dict) -> None:
@@ -250,8 +312,8 @@ class CEKF:
         P = np.array([[float(v) for v in row] for row in state["P"]])
         if x.shape != (N_X,) or P.shape != (N_X, N_X):
             raise ValueError(f"CEKF state: x must be (12,), P (12, 12); got {x.shape}, {P.shape}")
-        self.x[:] = x
-        self.P[:] = P
+        self._x[:] = x
+        self._P[:] = P
         self.healthy = bool(state["healthy"])
         self.update_ok = bool(state["update_ok"])
         self._linearized = False

@@ -190,8 +190,10 @@ class FTCEKF:
             raise ValueError(f"dt: must be finite and > 0 s, got {dt!r}")
         if int(n_predict) != n_predict or n_predict < 1:
             raise ValueError(f"n_predict: must be an integer >= 1, got {n_predict!r}")
-        u_t = tuple(float(v) for v in u)
-        if len(u_t) != 4 or not all(math.isfinite(v) for v in u_t):
+        u_t = tuple(map(float, u))
+        # (a NaN/inf reaches the sum; only an overflowing sum needs the per-value check)
+        if len(u_t) != 4 or not (math.isfinite(u_t[0] + u_t[1] + u_t[2] + u_t[3])
+                                 or all(math.isfinite(v) for v in u_t)):
             raise ValueError(f"u: must be 4 finite values [N, N, N, N.m], got {u_t!r}")
         if self._dt_s is None:
             self._dt_s = dt
@@ -213,7 +215,7 @@ class FTCEKF:
             f1.linearize(z, valid)
             g = self._gyro
             # detector on CEKF1's innovation and S (eq. (45)), before the update
-            self.detector.step(t_k, z_gyro, f1.nu[g].tolist(), f1.S[g, g].tolist(), f1.h[g].tolist())
+            self.detector.step(t_k, z_gyro, f1.nu.tolist()[g], f1.S[g, g].tolist(), f1.h.tolist()[g])
             f1.update()
         if f2 is not None and f2.healthy:
             f2.linearize(z, valid)

@@ -49,6 +49,7 @@ gain column K[:, i] = P H_i^T / R_ii = 0).
 from __future__ import annotations
 
 import math
+from operator import itemgetter
 
 import numpy as np
 
@@ -197,6 +198,11 @@ def stacked_jacobian(x: np.ndarray, channels=CEKF1_CHANNELS, gyro_model: str = "
 
 
 # --------------------------------------------------------------------------- screening
+_ZEROS6 = [0.0] * 6
+_USE6 = (1.0,) * 6 + (0.0,) * 6
+_NONE_SKIPPED = (False,) * 12
+
+
 def screen_measurements(z_mag, z_gyro, z_gps_pos, z_gps_vel, gps_new: bool,
                         z_out: np.ndarray, valid_out: np.ndarray) -> tuple[bool, ...]:
     """Pack the four sensor 3-vectors into the full 12-vector and decide which axes are used.
@@ -223,6 +229,20 @@ def screen_measurements(z_mag, z_gyro, z_gps_pos, z_gps_vel, gps_new: bool,
     vals = [*z_mag, *z_gyro, *z_gps_pos, *z_gps_vel]
     if len(vals) != 12:
         raise ValueError(f"measurements: expected 4 x 3 values, got {len(vals)}")
+    # fast path: every due reading finite (a NaN/inf reaches the sum; an overflowing
+    # sum of finite values only sends us to the general loop below)
+    try:
+        due_sum = sum(vals) if gps_new else sum(vals[:6])
+    except TypeError:
+        due_sum = math.nan
+    if math.isfinite(due_sum):
+        if gps_new:
+            z_out[:] = vals
+            valid_out.fill(1.0)
+        else:
+            z_out[:] = vals[:6] + _ZEROS6
+            valid_out[:] = _USE6
+        return _NONE_SKIPPED
     n_due = 12 if gps_new else 6          # GPS axes (6..11) are due only on a new sample
     use = [False] * 12
     skipped = [False] * 12
@@ -241,6 +261,14 @@ def screen_measurements(z_mag, z_gyro, z_gps_pos, z_gps_vel, gps_new: bool,
 
 
 # --------------------------------------------------------------------------- hot path
+#: (row in the channel block, column) of the state-dependent entries of the
+#: magnetometer rows, in the order MeasurementStack.evaluate lists their values
+_MAG_ENTRIES = ((1, 0), (2, 0), (0, 1), (1, 1), (2, 1), (0, 2), (1, 2), (2, 2))
+#: the same for the body-rate gyro rows
+_GYRO_ENTRIES = ((1, 0), (2, 0), (0, 1), (1, 1), (2, 1), (0, 5), (1, 4), (1, 5), (2, 4), (2, 5))
+_NO_VALUES = ()
+
+
 class MeasurementStack:
     """Stacked measurement model of one CEKF mode, z = h(X) + v (eq. (30)).
 
@@ -295,18 +323,36 @@ class MeasurementStack:
         self._body = gyro_model == "body"
         self._i_mag = self.offset.get("mag")
         self._i_gyro = self.offset.get("gyro")
+        # hot path: h is picked from the full 12-vector (mag, gyro, gps_pos, gps_vel) ...
+        fi = self.full_index.tolist()
+        self._identity = fi == list(range(12))
+        self._pick_h = itemgetter(*fi)
+        # ... and the state-dependent entries of H are put in one call at these flat
+        # indices, in the order of evaluate()'s value list (mag entries, then gyro)
+        idx = []
+        if self._i_mag is not None:
+            i = self._i_mag
+            idx += [(i + r) * 12 + c for r, c in _MAG_ENTRIES]
+        if self._i_gyro is not None and self._body:
+            i = self._i_gyro
+            idx += [(i + r) * 12 + c for r, c in _GYRO_ENTRIES]
+        self._H_idx = np.array(idx, dtype=np.intp)
 
     def new_jacobian(self) -> np.ndarray:
-        """A (m, 12) H with the constant entries set (GPS identity blocks, and the
-        gyro identity block of the "euler" model); :meth:`evaluate` fills the rest."""
+        """A (m, 12) H with the constant entries set (GPS identity blocks, the
+        constant entries of the magnetometer and body-gyro rows, and the gyro
+        identity block of the "euler" model); :meth:`evaluate` fills the rest."""
         H = np.zeros((self.n_rows, 12))
         for c in ("gps_pos", "gps_vel"):
             if c in self.offset:
                 i, j = self.offset[c], 6 if c == "gps_pos" else 9
                 H[i:i + 3, j:j + 3] = np.eye(3)
-        if self._i_gyro is not None and not self._body:
+        if self._i_gyro is not None:
             i = self._i_gyro
-            H[i:i + 3, 3:6] = np.eye(3)                          # eq. (26)
+            if self._body:
+                H[i, 3] = 1.0                                    # d g1 / d phi_dot
+            else:
+                H[i:i + 3, 3:6] = np.eye(3)                      # eq. (26)
         return H
 
     def evaluate(self, x: np.ndarray, h_out: np.ndarray, H_out: np.ndarray) -> None:
@@ -316,67 +362,47 @@ class MeasurementStack:
         not rewritten).
         """
         phi, theta, psi, p, q, r, px, py, pz, vx, vy, vz = x.tolist()
-        off = self.offset
         cf, sf = math.cos(phi), math.sin(phi)
         ct, st = math.cos(theta), math.sin(theta)
-        i = self._i_mag
-        if i is not None:
+        if self._i_mag is not None:
             mx, my, mz = self._m_e
             # eq. (24): m_B = R^T m_E
             m1, m2, m3 = magnetometer_floats(phi, theta, psi, mx, my, mz)
-            h_out[i] = m1
-            h_out[i + 1] = m2
-            h_out[i + 2] = m3
             cp, sp = math.cos(psi), math.sin(psi)
             a = cp * mx + sp * my          # horizontal field component along the heading
             b = cp * my - sp * mx          # d a / d psi
             t1 = ct * a - st * mz          # = m1
-            # d m_B / d phi = (0, m3, -m2)
-            H_out[i, 0] = 0.0
-            H_out[i + 1, 0] = m3
-            H_out[i + 2, 0] = -m2
-            # d m_B / d theta = (-st a - ct mz, sf t1, cf t1)
-            H_out[i, 1] = -st * a - ct * mz
-            H_out[i + 1, 1] = sf * t1
-            H_out[i + 2, 1] = cf * t1
-            # d m_B / d psi = (ct b, sf st b - cf a, cf st b + sf a)
-            H_out[i, 2] = ct * b
-            H_out[i + 1, 2] = sf * st * b - cf * a
-            H_out[i + 2, 2] = cf * st * b + sf * a
-        i = self._i_gyro
-        if i is not None:
+            Hmag = (
+                # d m_B / d phi = (0, m3, -m2)
+                m3, -m2,
+                # d m_B / d theta = (-st a - ct mz, sf t1, cf t1)
+                -st * a - ct * mz, sf * t1, cf * t1,
+                # d m_B / d psi = (ct b, sf st b - cf a, cf st b + sf a)
+                ct * b, sf * st * b - cf * a, cf * st * b + sf * a,
+            )
+        else:
+            m1 = m2 = m3 = 0.0
+            Hmag = _NO_VALUES
+        if self._i_gyro is not None:
             g1, g2, g3 = gyroscope_floats(phi, theta, p, q, r, self._body)
-            h_out[i] = g1
-            h_out[i + 1] = g2
-            h_out[i + 2] = g3
             if self._body:
-                # d g / d phi = (0, g3, -g2)
-                H_out[i, 0] = 0.0
-                H_out[i + 1, 0] = g3
-                H_out[i + 2, 0] = -g2
-                # d g / d theta = (-ct r, -sf st r, -cf st r)
-                H_out[i, 1] = -ct * r
-                H_out[i + 1, 1] = -sf * st * r
-                H_out[i + 2, 1] = -cf * st * r
-                # d g / d eta_dot = W(phi, theta)
-                H_out[i, 3] = 1.0
-                H_out[i, 5] = -st
-                H_out[i + 1, 4] = cf
-                H_out[i + 1, 5] = sf * ct
-                H_out[i + 2, 4] = -sf
-                H_out[i + 2, 5] = cf * ct
-        i = off.get("gps_pos")
-        if i is not None:
-            # eq. (27)
-            h_out[i] = px
-            h_out[i + 1] = py
-            h_out[i + 2] = pz
-        i = off.get("gps_vel")
-        if i is not None:
-            # eq. (28)
-            h_out[i] = vx
-            h_out[i + 1] = vy
-            h_out[i + 2] = vz
+                Hgyro = (
+                    # d g / d phi = (0, g3, -g2)
+                    g3, -g2,
+                    # d g / d theta = (-ct r, -sf st r, -cf st r)
+                    -ct * r, -sf * st * r, -cf * st * r,
+                    # d g / d eta_dot = W(phi, theta) (W[0, 0] = 1 is constant)
+                    -st, cf, sf * ct, -sf, cf * ct,
+                )
+            else:
+                Hgyro = _NO_VALUES
+        else:
+            g1 = g2 = g3 = 0.0
+            Hgyro = _NO_VALUES
+        # h in the full order, eqs. (24), (26)-(28); picked into this stack's rows
+        h_full = (m1, m2, m3, g1, g2, g3, px, py, pz, vx, vy, vz)
+        h_out[:] = h_full if self._identity else self._pick_h(h_full)
+        H_out.put(self._H_idx, Hmag + Hgyro)
 
     def gather(self, z_full: np.ndarray, valid_full: np.ndarray, z_out: np.ndarray,
                mask_out: np.ndarray) -> None:
@@ -389,5 +415,9 @@ class MeasurementStack:
         z_out, mask_out : ndarray, shape (m,)
             Written in place: Z_k of eq. (41) / (44) and the row mask.
         """
-        np.take(z_full, self.full_index, out=z_out)
-        np.take(valid_full, self.full_index, out=mask_out)
+        if self._identity:
+            z_out[:] = z_full
+            mask_out[:] = valid_full
+        else:
+            z_full.take(self.full_index, out=z_out)
+            valid_full.take(self.full_index, out=mask_out)

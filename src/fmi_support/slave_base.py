@@ -16,7 +16,16 @@ registered variables.  :class:`ProjectSlave` fills those gaps once for all FMUs:
   subclass's complete internal state (``get_internal_state``);
 * errors (:class:`SlaveError`, core ValueErrors) are logged through the FMI
   logger with fmi2Error status and the instance refuses to step further (see
-  :meth:`ProjectSlave._error` for why no exception crosses into pythonfmu).
+  :meth:`ProjectSlave._error` for why no exception crosses into pythonfmu);
+* batched get/set: pythonfmu's C layer calls ``get_real(vrs)`` /
+  ``set_real(vrs, values)`` with a Python list of value references at every
+  call, and its generic versions look up, type-check and call a getter lambda
+  per variable.  Here each distinct tuple of value references is resolved
+  once (type check included) into one ``operator.attrgetter`` for the gets and
+  one ``__dict__.update`` for the sets; a variable that is not a plain
+  attribute declared by this class (nested name, property, replaced
+  getter/setter) keeps pythonfmu's generic path, as does any tuple that fails
+  the type check (so the error and partial effects are pythonfmu's).
 
 It imports pythonfmu only; the models live in the plain-numpy cores.
 """
@@ -26,7 +35,8 @@ import hashlib
 import json
 import math
 import os
-from typing import Any, Optional
+from operator import attrgetter
+from typing import Any, Callable, Optional
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
@@ -115,6 +125,11 @@ class ProjectSlave(Fmi2Slave):
         self._failed = False
         # pythonfmu's C layer passes its logger; a direct instantiation does not.
         self._in_fmu = "logger" in kwargs
+        # batched access: (kind, tuple of value references) -> getter / names (see module doc)
+        self._plain: dict[str, tuple] = {}          # name -> (getter, setter) pythonfmu installed
+        # per variable type: tuple of value references -> getter / names to set (False: generic path)
+        self._get_cache: dict[type, dict] = {Real: {}, Integer: {}, Boolean: {}, String: {}}
+        self._set_cache: dict[type, dict] = {Real: {}, Integer: {}, Boolean: {}, String: {}}
         # A stable GUID: derived from the FMU's sources (the builder sets the
         # environment variable) or, failing that, from the class name.
         digest = os.environ.get("FTCEKF_FMU_SOURCE_DIGEST_" + type(self).__name__)
@@ -143,8 +158,11 @@ class ProjectSlave(Fmi2Slave):
                           variability=getattr(Fmi2Variability, variability))
         if causality == "output":
             var_kwargs["initial"] = Fmi2Initial.calculated if variability != "constant" else None
-        self.register_variable(cls(name, **var_kwargs))
+        var = cls(name, **var_kwargs)
+        self.register_variable(var)
         self._meta[name] = {"unit": unit, "min": min, "max": max, "causality": causality}
+        if "." not in name:
+            self._plain[name] = (var.getter, var.setter)
 
     def real(self, name: str, causality: str, *, description: str, unit: Optional[str] = None,
              start: float = 0.0, min: Optional[float] = None, max: Optional[float] = None,
@@ -196,6 +214,9 @@ class ProjectSlave(Fmi2Slave):
                 continue
             if meta["unit"]:
                 child.set("unit", meta["unit"])
+            if child.tag == "Real" and child.get("start") is not None:
+                # shortest repr that round-trips (pythonfmu writes 16 digits)
+                child.set("start", repr(float(getattr(self, sv.get("name")))))
             if meta["min"] is not None:
                 child.set("min", repr(meta["min"]))
             if meta["max"] is not None:
@@ -253,7 +274,8 @@ class ProjectSlave(Fmi2Slave):
             return self._error("doStep called without a successful initialization")
         if not (step_size > 0.0 and math.isfinite(step_size)):
             return self._error(f"doStep communicationStepSize = {step_size!r} s, must be > 0")
-        expected = self.expected_time_s()
+        h = self._h_s
+        expected = self._t0_s if h is None else self._t0_s + self._n_steps * h   # expected_time_s()
         if not (abs(current_time - expected) <= self.time_tolerance * step_size + 1e-12 * abs(expected)):
             return self._error(f"doStep currentCommunicationPoint = {current_time!r} s, expected "
                                f"{expected!r} s (t0 + n*h with n = {self._n_steps})")
@@ -303,6 +325,100 @@ class ProjectSlave(Fmi2Slave):
     def set_internal_state(self, state: dict) -> None:
         """Restore what :meth:`get_internal_state` returned."""
 
+    # ------------------------------------------------------ batched get / set
+    def _is_plain(self, var) -> bool:
+        """True if ``var`` is an instance attribute accessed by pythonfmu's default getter/setter."""
+        acc = self._plain.get(var.name)
+        if acc is None or var.getter is not acc[0] or var.setter is not acc[1] or var.setter is None:
+            return False
+        # a class attribute that is a data descriptor (property ...) would bypass __dict__
+        cls_attr = getattr(type(self), var.name, None)
+        return not (cls_attr is not None and hasattr(cls_attr, "__set__"))
+
+    def _build_getter(self, vrs, cls, conv, generic, cache: dict) -> Callable[[Any], list]:
+        """A function of the instance returning the values of ``vrs`` (no reference to self
+        is kept, so no reference cycle delays freeing the instance)."""
+        key = tuple(vrs)
+        vars_ = [self.vars[vr] for vr in key]
+        if not all(isinstance(v, cls) for v in vars_) or not all(self._is_plain(v) for v in vars_):
+            return lambda obj: generic(obj, key)     # pythonfmu's loop: its TypeError, its getters
+        names = [v.name for v in vars_]
+        if len(names) == 1:
+            name = names[0]
+            fn = lambda obj: [conv(getattr(obj, name))]  # noqa: E731
+        elif names:
+            get = attrgetter(*names)
+            fn = lambda obj: list(map(conv, get(obj)))  # noqa: E731
+        else:
+            fn = lambda obj: []  # noqa: E731
+        cache[key] = fn
+        return fn
+
+    def _build_setter(self, vrs, cls, cache: dict):
+        key = tuple(vrs)
+        vars_ = [self.vars[vr] for vr in key]
+        ok = (all(isinstance(v, cls) for v in vars_) and all(self._is_plain(v) for v in vars_)
+              and type(self).__setattr__ is object.__setattr__)
+        names = tuple(v.name for v in vars_) if ok else False
+        cache[key] = names
+        return names
+
+    def get_real(self, vrs):
+        fn = self._get_cache[Real].get(tuple(vrs))
+        if fn is None:
+            fn = self._build_getter(vrs, Real, float, Fmi2Slave.get_real, self._get_cache[Real])
+        return fn(self)
+
+    def get_integer(self, vrs):
+        fn = self._get_cache[Integer].get(tuple(vrs))
+        if fn is None:
+            fn = self._build_getter(vrs, Integer, int, Fmi2Slave.get_integer, self._get_cache[Integer])
+        return fn(self)
+
+    def get_boolean(self, vrs):
+        fn = self._get_cache[Boolean].get(tuple(vrs))
+        if fn is None:
+            fn = self._build_getter(vrs, Boolean, bool, Fmi2Slave.get_boolean, self._get_cache[Boolean])
+        return fn(self)
+
+    def get_string(self, vrs):
+        fn = self._get_cache[String].get(tuple(vrs))
+        if fn is None:
+            fn = self._build_getter(vrs, String, str, Fmi2Slave.get_string, self._get_cache[String])
+        return fn(self)
+
+    def set_real(self, vrs, values):
+        names = self._set_cache[Real].get(tuple(vrs))
+        if names is None:
+            names = self._build_setter(vrs, Real, self._set_cache[Real])
+        if names is False:
+            return Fmi2Slave.set_real(self, vrs, values)
+        self.__dict__.update(zip(names, values))
+
+    def set_integer(self, vrs, values):
+        names = self._set_cache[Integer].get(tuple(vrs))
+        if names is None:
+            names = self._build_setter(vrs, Integer, self._set_cache[Integer])
+        if names is False:
+            return Fmi2Slave.set_integer(self, vrs, values)
+        self.__dict__.update(zip(names, values))
+
+    def set_boolean(self, vrs, values):
+        names = self._set_cache[Boolean].get(tuple(vrs))
+        if names is None:
+            names = self._build_setter(vrs, Boolean, self._set_cache[Boolean])
+        if names is False:
+            return Fmi2Slave.set_boolean(self, vrs, values)
+        self.__dict__.update(zip(names, values))
+
+    def set_string(self, vrs, values):
+        names = self._set_cache[String].get(tuple(vrs))
+        if names is None:
+            names = self._build_setter(vrs, String, self._set_cache[String])
+        if names is False:
+            return Fmi2Slave.set_string(self, vrs, values)
+        self.__dict__.update(zip(names, values))
+
     # --------------------------------------------------------- FMU state
     def _get_fmu_state(self) -> dict:
         return {
@@ -324,8 +440,9 @@ class ProjectSlave(Fmi2Slave):
         self._t0_s, self._n_steps, self._h_s = b["t0_s"], b["n_steps"], b["h_s"]
         self._failed = b["failed"]
         if b["initialized"]:
-            if not self._initialized:
-                self.on_initialize()
+            # rebuild the core from the restored parameters (they may differ from
+            # the ones this instance was initialized with), then restore its state
+            self.on_initialize()
             self.set_internal_state(state["internal"])
         self._initialized = b["initialized"]
 

@@ -10,6 +10,10 @@ Input U = [u1, u2, u3, u4]        (N, N, N, N.m), see params.py.
 
 The hot paths work on Python floats (a 12-state model is far too small for
 numpy's per-call overhead to pay off); arrays are built once per call.
+:meth:`QuadrotorModel.rk4_tuple` is the RK4 loop written out on local floats
+(no tuple per stage): it performs exactly the operations of :meth:`_rates`
+composed with the textbook RK4 formulas, in the same order, so its results
+are bit-identical to that reference form (a test checks it).
 """
 from __future__ import annotations
 
@@ -22,6 +26,14 @@ from plant_fmu.params import QuadrotorParams, TABLE4
 TWO_PI = 2.0 * math.pi
 N_STATES = 12
 N_INPUTS = 4
+
+#: Sparsity of df/dX (eqs. (1)-(4)): (row, column) of the entries that depend on
+#: the state or the input, in the order of :meth:`QuadrotorModel.jacobian_entries`.
+JAC_ROWS = (3, 3, 3, 4, 4, 4, 5, 5, 5, 9, 9, 9, 10, 10, 10, 11, 11)
+JAC_COLS = (3, 4, 5, 3, 4, 5, 3, 4, 5, 0, 1, 2, 0, 1, 2, 0, 1)
+#: (row, column) of the constant non-zero entries (:meth:`QuadrotorModel.jacobian_constants`).
+JAC_CONST_ROWS = (0, 1, 2, 6, 7, 8, 9, 10, 11)
+JAC_CONST_COLS = (3, 4, 5, 9, 10, 11, 9, 10, 11)
 
 
 def wrap_angle(a: float) -> float:
@@ -70,7 +82,7 @@ class QuadrotorModel:
         Table 4 parameters (SI).
     """
 
-    __slots__ = ("params", "_c", "_inv_m", "_g", "_kp", "_cd")
+    __slots__ = ("params", "_c", "_inv_m", "_g", "_kp", "_cd", "_ob_u", "_ob")
 
     def __init__(self, params: QuadrotorParams = TABLE4) -> None:
         self.params = params
@@ -79,6 +91,10 @@ class QuadrotorModel:
         self._g = params.g
         self._kp = params.Kp
         self._cd = params.CD
+        # last (u1, u2, u3, u4) given to omega_bar and its result: the filters ask
+        # for Omega_bar of the same held U several times per step
+        self._ob_u: tuple = ()
+        self._ob = 0.0
 
     # ------------------------------------------------------------------ rotors
     def rotor_speeds(self, u1: float, u2: float, u3: float, u4: float) -> tuple[float, float, float, float]:
@@ -104,8 +120,13 @@ class QuadrotorModel:
 
     def omega_bar(self, u1: float, u2: float, u3: float, u4: float) -> float:
         """Omega_bar = w1 - w2 + w3 - w4 [rad/s] (eq. (3))."""
+        key = (u1, u2, u3, u4)
+        if key == self._ob_u:
+            return self._ob
         w1, w2, w3, w4 = self.rotor_speeds(u1, u2, u3, u4)
-        return w1 - w2 + w3 - w4
+        ob = w1 - w2 + w3 - w4
+        self._ob_u, self._ob = key, ob
+        return ob
 
     # -------------------------------------------------------------- dynamics
     def _rates(self, s, u1, u2, u3, u4, ob, wx, wy, wz):
@@ -140,51 +161,56 @@ class QuadrotorModel:
         ob = self.omega_bar(u1, u2, u3, u4)
         return np.array(self._rates(tuple(x.tolist()), u1, u2, u3, u4, ob, *wind_m_s))
 
-    def jacobian(self, x: np.ndarray, u: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """Analytic df/dX, shape (12, 12), at (x, u) with Omega_bar(u) held fixed.
+    def jacobian_entries(self, phi: float, theta: float, psi: float, p: float, q: float, r: float,
+                         u1: float, ob: float, ts: float = 1.0, diag: float = 0.0) -> tuple[float, ...]:
+        """The state-dependent entries of df/dX, in the order of :data:`JAC_ROWS`, :data:`JAC_COLS`.
 
-        ``out`` may be a preallocated (12, 12) array whose constant entries
-        (the identity blocks) are rewritten each call.
+        ``ob`` is Omega_bar(u) [rad/s] (:meth:`omega_bar`), ``u1`` the thrust [N].
+        Each entry is returned as ``ts * J_ij`` (+ ``diag`` on the three diagonal
+        ones): with ``ts = Ts``, ``diag = 1`` they are the state-dependent entries
+        of Phi = I + Ts df/dX (eq. (38)), computed as (J_ij * Ts) + I_ij.
+        Every other entry of df/dX is constant: the identity blocks
+        d(eta)/d(omega) and d(q)/d(xi), and the drag diagonal a9, a10, a11
+        (:data:`JAC_CONST_ROWS`, :data:`JAC_CONST_COLS`, :meth:`jacobian_constants`).
         """
         a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, b1, b2, b3 = self._c
-        u1, u2, u3, u4 = (float(v) for v in u)
-        ob = self.omega_bar(u1, u2, u3, u4)
-        phi, theta, psi, p, q, r = (float(v) for v in x[:6])
         cf, sf = math.cos(phi), math.sin(phi)
         ct, st = math.cos(theta), math.sin(theta)
         cp, sp = math.cos(psi), math.sin(psi)
         fm = u1 * self._inv_m
+        return (
+            # d(phi_ddot)/d(rates), eq. (1)
+            2.0 * a2 * p * ts + diag, (a1 * r + a3 * ob) * ts, a1 * q * ts,
+            # d(theta_ddot)/d(rates)
+            (a4 * r + a6 * ob) * ts, 2.0 * a5 * q * ts + diag, a4 * p * ts,
+            # d(psi_ddot)/d(rates)
+            a7 * q * ts, a7 * p * ts, 2.0 * a8 * r * ts + diag,
+            # d(x_ddot)/d(eta): u_x of eq. (4)
+            fm * (-sf * st * cp + cf * sp) * ts, fm * (cf * ct * cp) * ts, fm * (-cf * st * sp + sf * cp) * ts,
+            # d(y_ddot)/d(eta): u_y of eq. (4)
+            fm * (-sf * st * sp - cf * cp) * ts, fm * (cf * ct * sp) * ts, fm * (cf * st * cp + sf * sp) * ts,
+            # d(z_ddot)/d(eta), eq. (2)
+            -fm * sf * ct * ts, -fm * cf * st * ts,
+        )
+
+    def jacobian_constants(self) -> tuple[float, ...]:
+        """The constant entries of df/dX, in the order of :data:`JAC_CONST_ROWS`, :data:`JAC_CONST_COLS`."""
+        c = self._c
+        return (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, c[8], c[9], c[10])
+
+    def jacobian(self, x: np.ndarray, u: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Analytic df/dX, shape (12, 12), at (x, u) with Omega_bar(u) held fixed.
+
+        ``out`` may be a preallocated (12, 12) array; it is fully rewritten.
+        """
+        u1, u2, u3, u4 = (float(v) for v in u)
+        ob = self.omega_bar(u1, u2, u3, u4)
+        phi, theta, psi, p, q, r = (float(v) for v in x[:6])
         J = np.zeros((12, 12)) if out is None else out
         if out is not None:
             J.fill(0.0)
-        J[0, 3] = J[1, 4] = J[2, 5] = 1.0
-        J[6, 9] = J[7, 10] = J[8, 11] = 1.0
-        # d(phi_ddot)/d(rates)
-        J[3, 3] = 2.0 * a2 * p
-        J[3, 4] = a1 * r + a3 * ob
-        J[3, 5] = a1 * q
-        # d(theta_ddot)/d(rates)
-        J[4, 3] = a4 * r + a6 * ob
-        J[4, 4] = 2.0 * a5 * q
-        J[4, 5] = a4 * p
-        # d(psi_ddot)/d(rates)
-        J[5, 3] = a7 * q
-        J[5, 4] = a7 * p
-        J[5, 5] = 2.0 * a8 * r
-        # d(x_ddot)/d(eta): u_x of eq. (4)
-        J[9, 0] = fm * (-sf * st * cp + cf * sp)
-        J[9, 1] = fm * (cf * ct * cp)
-        J[9, 2] = fm * (-cf * st * sp + sf * cp)
-        J[9, 9] = a9
-        # d(y_ddot)/d(eta): u_y of eq. (4)
-        J[10, 0] = fm * (-sf * st * sp - cf * cp)
-        J[10, 1] = fm * (cf * ct * sp)
-        J[10, 2] = fm * (cf * st * cp + sf * sp)
-        J[10, 10] = a10
-        # d(z_ddot)/d(eta)
-        J[11, 0] = -fm * sf * ct
-        J[11, 1] = -fm * cf * st
-        J[11, 11] = a11
+        J[JAC_CONST_ROWS, JAC_CONST_COLS] = self.jacobian_constants()
+        J[JAC_ROWS, JAC_COLS] = self.jacobian_entries(phi, theta, psi, p, q, r, u1, ob)
         return J
 
     def rk4(self, x: np.ndarray, u: np.ndarray, dt_s: float, n_sub: int = 1,
@@ -197,7 +223,104 @@ class QuadrotorModel:
 
     def rk4_tuple(self, s: tuple, u: tuple, dt_s: float, n_sub: int = 1,
                   wind_m_s=(0.0, 0.0, 0.0)) -> tuple:
-        """:meth:`rk4` on a tuple state (the plant's hot loop)."""
+        """:meth:`rk4` on a tuple state (the plant's and the filter's hot loop).
+
+        The classical RK4 step k1..k4 = f(.) of eqs. (1)-(2), (4), written out
+        on local floats; bit-identical to :meth:`rk4_reference`.
+        """
+        u1, u2, u3, u4 = u
+        ob = self.omega_bar(u1, u2, u3, u4)
+        wx, wy, wz = wind_m_s
+        a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, b1, b2, b3 = self._c
+        g = self._g
+        fu = u1 * self._inv_m
+        c3, c6 = a3 * ob, a6 * ob           # a3 Omega_bar, a6 Omega_bar of eq. (1)
+        d1, d2, d3 = b1 * u2, b2 * u3, b3 * u4
+        cos, sin = math.cos, math.sin
+        h = dt_s / n_sub
+        h2 = 0.5 * h
+        h6 = h / 6.0
+        f0, t0, s0, p0, q0, r0, x0, y0, z0, vx0, vy0, vz0 = s
+        for _ in range(n_sub):
+            # ---- k1 = f(X)
+            cf = cos(f0)
+            sf = sin(f0)
+            ct = cos(t0)
+            st = sin(t0)
+            cp = cos(s0)
+            sp = sin(s0)
+            pd1 = a1 * r0 * q0 + a2 * p0 * p0 + c3 * q0 + d1     # eq. (1), roll
+            qd1 = a4 * r0 * p0 + a5 * q0 * q0 + c6 * p0 + d2     # eq. (1), pitch
+            rd1 = a7 * p0 * q0 + a8 * r0 * r0 + d3               # eq. (1), yaw
+            ax1 = a9 * (vx0 - wx) + (cf * st * cp + sf * sp) * fu    # eqs. (2), (4): x
+            ay1 = a10 * (vy0 - wy) + (cf * st * sp - sf * cp) * fu   # y
+            az1 = a11 * (vz0 - wz) + cf * ct * fu - g                # z up
+            # ---- k2 = f(X + h/2 k1)
+            f1, t1, s1 = f0 + h2 * p0, t0 + h2 * q0, s0 + h2 * r0
+            p1, q1, r1 = p0 + h2 * pd1, q0 + h2 * qd1, r0 + h2 * rd1
+            vx1, vy1, vz1 = vx0 + h2 * ax1, vy0 + h2 * ay1, vz0 + h2 * az1
+            cf = cos(f1)
+            sf = sin(f1)
+            ct = cos(t1)
+            st = sin(t1)
+            cp = cos(s1)
+            sp = sin(s1)
+            pd2 = a1 * r1 * q1 + a2 * p1 * p1 + c3 * q1 + d1
+            qd2 = a4 * r1 * p1 + a5 * q1 * q1 + c6 * p1 + d2
+            rd2 = a7 * p1 * q1 + a8 * r1 * r1 + d3
+            ax2 = a9 * (vx1 - wx) + (cf * st * cp + sf * sp) * fu
+            ay2 = a10 * (vy1 - wy) + (cf * st * sp - sf * cp) * fu
+            az2 = a11 * (vz1 - wz) + cf * ct * fu - g
+            # ---- k3 = f(X + h/2 k2)
+            f2, t2, s2 = f0 + h2 * p1, t0 + h2 * q1, s0 + h2 * r1
+            p2, q2, r2 = p0 + h2 * pd2, q0 + h2 * qd2, r0 + h2 * rd2
+            vx2, vy2, vz2 = vx0 + h2 * ax2, vy0 + h2 * ay2, vz0 + h2 * az2
+            cf = cos(f2)
+            sf = sin(f2)
+            ct = cos(t2)
+            st = sin(t2)
+            cp = cos(s2)
+            sp = sin(s2)
+            pd3 = a1 * r2 * q2 + a2 * p2 * p2 + c3 * q2 + d1
+            qd3 = a4 * r2 * p2 + a5 * q2 * q2 + c6 * p2 + d2
+            rd3 = a7 * p2 * q2 + a8 * r2 * r2 + d3
+            ax3 = a9 * (vx2 - wx) + (cf * st * cp + sf * sp) * fu
+            ay3 = a10 * (vy2 - wy) + (cf * st * sp - sf * cp) * fu
+            az3 = a11 * (vz2 - wz) + cf * ct * fu - g
+            # ---- k4 = f(X + h k3)
+            f3, t3, s3 = f0 + h * p2, t0 + h * q2, s0 + h * r2
+            p3, q3, r3 = p0 + h * pd3, q0 + h * qd3, r0 + h * rd3
+            vx3, vy3, vz3 = vx0 + h * ax3, vy0 + h * ay3, vz0 + h * az3
+            cf = cos(f3)
+            sf = sin(f3)
+            ct = cos(t3)
+            st = sin(t3)
+            cp = cos(s3)
+            sp = sin(s3)
+            pd4 = a1 * r3 * q3 + a2 * p3 * p3 + c3 * q3 + d1
+            qd4 = a4 * r3 * p3 + a5 * q3 * q3 + c6 * p3 + d2
+            rd4 = a7 * p3 * q3 + a8 * r3 * r3 + d3
+            ax4 = a9 * (vx3 - wx) + (cf * st * cp + sf * sp) * fu
+            ay4 = a10 * (vy3 - wy) + (cf * st * sp - sf * cp) * fu
+            az4 = a11 * (vz3 - wz) + cf * ct * fu - g
+            # ---- X + h/6 (k1 + 2 k2 + 2 k3 + k4); the position rates are the velocities
+            f0 = f0 + h6 * (p0 + 2.0 * p1 + 2.0 * p2 + p3)
+            t0 = t0 + h6 * (q0 + 2.0 * q1 + 2.0 * q2 + q3)
+            s0 = s0 + h6 * (r0 + 2.0 * r1 + 2.0 * r2 + r3)
+            x0 = x0 + h6 * (vx0 + 2.0 * vx1 + 2.0 * vx2 + vx3)
+            y0 = y0 + h6 * (vy0 + 2.0 * vy1 + 2.0 * vy2 + vy3)
+            z0 = z0 + h6 * (vz0 + 2.0 * vz1 + 2.0 * vz2 + vz3)
+            p0 = p0 + h6 * (pd1 + 2.0 * pd2 + 2.0 * pd3 + pd4)
+            q0 = q0 + h6 * (qd1 + 2.0 * qd2 + 2.0 * qd3 + qd4)
+            r0 = r0 + h6 * (rd1 + 2.0 * rd2 + 2.0 * rd3 + rd4)
+            vx0 = vx0 + h6 * (ax1 + 2.0 * ax2 + 2.0 * ax3 + ax4)
+            vy0 = vy0 + h6 * (ay1 + 2.0 * ay2 + 2.0 * ay3 + ay4)
+            vz0 = vz0 + h6 * (az1 + 2.0 * az2 + 2.0 * az3 + az4)
+        return (f0, t0, s0, p0, q0, r0, x0, y0, z0, vx0, vy0, vz0)
+
+    def rk4_reference(self, s: tuple, u: tuple, dt_s: float, n_sub: int = 1,
+                      wind_m_s=(0.0, 0.0, 0.0)) -> tuple:
+        """Textbook form of :meth:`rk4_tuple` on :meth:`_rates` (for tests)."""
         u1, u2, u3, u4 = u
         ob = self.omega_bar(u1, u2, u3, u4)
         wx, wy, wz = wind_m_s

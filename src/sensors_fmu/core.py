@@ -158,7 +158,7 @@ class SensorSuite:
         k = self._next_step
         if step_index != k:
             raise ValueError(f"step_index: expected {k} (consecutive steps from 0), got {step_index!r}")
-        s = x_true.tolist() if type(x_true) is np.ndarray else [float(v) for v in x_true]
+        s = x_true.tolist() if type(x_true) is np.ndarray else list(map(float, x_true))
         if len(s) != 12:
             raise ValueError(f"x_true: expected 12 states, got {len(s)}")
         rng = self._rng
