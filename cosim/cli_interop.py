@@ -1,0 +1,90 @@
+"""``ftcekf export-ssp`` and ``ftcekf estimate`` (FMI/SSP interoperability).
+
+Registered on the ``ftcekf`` group by the import at the end of cosim/cli.py;
+``ftcekf run system.ssp`` dispatches to :func:`cosim.ssp_export.run_ssp`.
+Bad input -> one line on standard error, exit code 2.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from cosim.cli import _overrides, main
+
+_ESTIMATOR_MODES = ("ftcekf", "cekf1")
+_Q_PRESETS = ("not_optimized", "optimized")
+
+
+@main.command("export-ssp")
+@click.argument("scenario", default="paper-s2")
+@click.option("--out", "out_file", required=True, type=click.Path(dir_okay=False),
+              help="SSP archive to write (.ssp).")
+@click.option("--fmu-dir", default="fmus", show_default=True, type=click.Path(file_okay=False),
+              help="Folder of the FMUs to pack (built there first if missing or stale).")
+@click.option("--stop-time", type=float, default=None, help="Stop time [s] (default: the scenario's).")
+@click.option("--seed", type=int, default=None, help="Noise seed (default: the scenario's).")
+@click.option("--tuned", type=click.Path(dir_okay=False), default=None,
+              help="Parameter override file written by `ftcekf tune`.")
+def export_ssp_cmd(scenario, out_file, fmu_dir, stop_time, seed, tuned):
+    """Write SCENARIO (default paper-s2) as an SSP 1.0 archive: the four FMUs,
+    SystemStructure.ssd and the parameter set resources/parameters.ssv."""
+    from cosim.runner import ensure_fmus
+    from cosim.scenarios import load_scenario
+    from cosim.ssp_export import export_ssp
+    scn = load_scenario(scenario, _overrides(stop_time, seed))
+    if tuned:
+        from cosim.scenarios import apply_tuned
+        scn = apply_tuned(scn, tuned)
+    ensure_fmus(Path(fmu_dir), echo=click.echo)
+    p = export_ssp(scn, Path(out_file), Path(fmu_dir))
+    n = sum(len(v) for v in scn.fmu_parameters().values())
+    click.echo(f"wrote {p} ({scn.name}: 4 FMUs, {n} parameters, stop time {scn.stop_time_s:g} s); "
+               f"run it with `ftcekf run {p} --out DIR`")
+
+
+def run_ssp_command(path: str, out_dir: str, stop_time, seed, tuned) -> int:
+    """Body of ``ftcekf run system.ssp``; returns the exit code."""
+    from cosim.cli import _print_summary
+    from cosim.ssp_export import run_ssp
+    s = run_ssp(path, Path(out_dir), stop_time_s=stop_time, seed=seed, tuned=tuned)
+    _print_summary(s, out_dir)
+    return 0 if s["completed"] else 1
+
+
+@main.command()
+@click.argument("log_file", metavar="LOG.csv", type=click.Path(dir_okay=False))
+@click.option("--out", "out_file", required=True, type=click.Path(dir_okay=False),
+              help="Estimates CSV to write.")
+@click.option("--fmu-dir", default="fmus", show_default=True, type=click.Path(file_okay=False),
+              help="Folder of FTCEKF.fmu (built there first if missing or stale).")
+@click.option("--mode", type=click.Choice(_ESTIMATOR_MODES), default="ftcekf", show_default=True,
+              help="ftcekf: switch to CEKF2 on a gyro fault; cekf1: CEKF1 only.")
+@click.option("--q-preset", type=click.Choice(_Q_PRESETS), default="not_optimized", show_default=True,
+              help="Process noise Q of Table 5.")
+@click.option("--set", "assignments", multiple=True, metavar="NAME=VALUE",
+              help="Any other FTCEKF.fmu parameter (repeatable), e.g. --set detector_mode=paper.")
+@click.option("--quiet", is_flag=True, help="Do not print the FMU's warnings.")
+def estimate(log_file, out_file, fmu_dir, mode, q_preset, assignments, quiet):
+    """Feed a recorded sensor LOG.csv through FTCEKF.fmu alone; write the estimates,
+    standard deviations, fault flag and active mode per sample (docs/estimator-fmu.md)."""
+    from cosim.build import build_all
+    from cosim.estimate import parse_assignments, read_sensor_log, run_estimator, write_estimates
+    log = read_sensor_log(log_file)
+    params = {"mode": mode, "q_preset": q_preset}
+    params.update(parse_assignments(assignments))
+    build_all(Path(fmu_dir), names=["FTCEKF"], progress=lambda n: click.echo(f"built {fmu_dir}/{n}.fmu"))
+    # warnings (e.g. a skipped non-finite reading) as they come; errors end up in the one-line message
+    sink = None if quiet else (lambda line: click.echo(line, err=True) if line.startswith("[warning]") else None)
+    res = run_estimator(log, Path(fmu_dir) / "FTCEKF.fmu", params, log_sink=sink)
+    write_estimates(out_file, res)
+    flag = res.column("fault_flag")
+    det = f", gyro fault declared at t = {res.data[int(flag.argmax()), 0]:.6g} s" if flag.any() else ""
+    click.echo(f"{log_file}: {len(res.data)} of {len(log)} samples (h = {log.step_s:g} s) -> {out_file}{det}")
+    if not res.completed:
+        click.echo(f"  ended early: {res.end_reason}")
+        sys.exit(1)
+
+
+__all__ = ["export_ssp_cmd", "estimate", "run_ssp_command"]

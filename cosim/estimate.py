@@ -1,0 +1,522 @@
+"""Offline estimation: a recorded sensor log through FTCEKF.fmu alone (fmpy).
+
+The log is a CSV file with a header line; the columns (any order after
+``time``, extra columns are ignored) are :data:`LOG_COLUMNS`:
+
+======== ====== =============================================================
+column   unit   meaning
+======== ====== =============================================================
+time     s      t_k; first column; strictly increasing with a constant step h
+mag_*    uT     magnetometer reading at t_k, body frame x, y, z
+gyro_*   rad/s  gyroscope reading at t_k (body rates p, q, r for the FMU's
+                default gyro_model = body; Euler rates for euler)
+gps_*    m      GPS position at t_k, earth frame x, y, z (z up)
+gps_v*   m/s    GPS velocity at t_k, earth frame
+gps_new  1      1 when the GPS values of the row are a new sample, else 0
+u1..u3   N      thrust, roll and pitch differential thrust commands held
+                over [t_{k-1}, t_k]
+u4       N.m    yaw torque command held over [t_{k-1}, t_k]
+======== ====== =============================================================
+
+Timing (the same as inside the closed loop, where the master steps plant ->
+sensors -> estimator -> controller): the FMU's doStep(t_{k-1}, h) projects the
+estimate ahead over [t_{k-1}, t_k] with row k's u and then updates it with
+row k's readings, so output row k is the estimate at t_k given the readings of
+rows 1..k.  Row 0 only fixes the start time t_0: the estimate there is the
+filter's X0 and row 0's readings and u are not used.  A sensor reading may be
+``nan`` or empty (a missing sample: the filter skips it); time, u and gps_new
+must be given on every row.
+
+The estimates file has ``time`` then :data:`OUTPUT_COLUMNS`, one row per log
+row, written with 17 significant digits (lossless).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from cosim.archive import atomic_write_bytes, extract_fmu, temporary_folder
+
+STATES = ("phi", "theta", "psi", "phi_dot", "theta_dot", "psi_dot",
+          "x", "y", "z", "x_dot", "y_dot", "z_dot")
+
+#: (column, unit, meaning) of a sensor log, in the order the files are written.
+LOG_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("time", "s", "time t_k of the row (first column, constant step)"),
+    ("mag_x", "uT", "magnetometer reading at t_k, body x"),
+    ("mag_y", "uT", "magnetometer reading at t_k, body y"),
+    ("mag_z", "uT", "magnetometer reading at t_k, body z"),
+    ("gyro_x", "rad/s", "gyroscope reading at t_k, x (body rate p; phi_dot if gyro_model = euler)"),
+    ("gyro_y", "rad/s", "gyroscope reading at t_k, y (body rate q; theta_dot if euler)"),
+    ("gyro_z", "rad/s", "gyroscope reading at t_k, z (body rate r; psi_dot if euler)"),
+    ("gps_x", "m", "GPS position at t_k, earth x"),
+    ("gps_y", "m", "GPS position at t_k, earth y"),
+    ("gps_z", "m", "GPS position at t_k, earth z (up)"),
+    ("gps_vx", "m/s", "GPS velocity at t_k, earth x"),
+    ("gps_vy", "m/s", "GPS velocity at t_k, earth y"),
+    ("gps_vz", "m/s", "GPS velocity at t_k, earth z (up)"),
+    ("gps_new", "1", "1 if the row's GPS values are a new sample, 0 if held (not used)"),
+    ("u1", "N", "total thrust command held over [t_{k-1}, t_k]"),
+    ("u2", "N", "roll differential thrust command held over [t_{k-1}, t_k]"),
+    ("u3", "N", "pitch differential thrust command held over [t_{k-1}, t_k]"),
+    ("u4", "N.m", "yaw torque command held over [t_{k-1}, t_k]"),
+)
+LOG_NAMES = tuple(c[0] for c in LOG_COLUMNS)
+READINGS = LOG_NAMES[1:13]            # Real sensor inputs of the FMU (nan allowed)
+COMMANDS = ("u1", "u2", "u3", "u4")
+REAL_INPUTS = READINGS + COMMANDS     # set with one fmi2SetReal per step
+
+#: Estimator outputs written per sample, after ``time``.
+OUTPUT_COLUMNS: tuple[str, ...] = (tuple(s + "_hat" for s in STATES) + tuple("sigma_" + s for s in STATES)
+                                   + ("fault_flag", "active_mode", "detector_statistic"))
+
+#: Relative tolerance on the constant time step of a log.
+STEP_RTOL = 1e-6
+
+
+class LogError(ValueError):
+    """A sensor log is malformed; the message names the file, row and column (exit code 2)."""
+
+
+class EstimateError(ValueError):
+    """The estimator FMU cannot be used as asked (missing variable, bad parameter)."""
+
+
+@dataclass(frozen=True)
+class SensorLog:
+    """A validated sensor log.
+
+    Attributes
+    ----------
+    time_s : ndarray, shape (n,)
+        t_0 .. t_{n-1} [s] as read.
+    values : dict of str -> ndarray, shape (n,)
+        One array per name of :data:`LOG_NAMES` after ``time`` (gps_new as 0.0/1.0).
+    step_s : float
+        The constant step h [s].
+    """
+
+    time_s: np.ndarray
+    values: dict
+    step_s: float
+    source: str = "log"
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
+def _nice_step(h: float) -> float:
+    """h rounded to 12 significant digits when that is within 1e-9 relative
+    (0.010000000000000009 read from a time column -> 0.01 exactly)."""
+    nice = float(f"{h:.12g}")
+    return nice if abs(nice - h) <= 1e-9 * abs(h) else h
+
+
+def parse_sensor_log(text: str, where: str = "log") -> SensorLog:
+    """Parse and validate a sensor log (see the module docstring).
+
+    Raises
+    ------
+    LogError
+        Missing, duplicated or misplaced column, a non-numeric or non-finite
+        value where one is required, gps_new not 0/1, time not strictly
+        increasing or not at a constant step, fewer than 2 rows.
+    """
+    rows = list(csv.reader(io.StringIO(text)))
+    while rows and not any(c.strip() for c in rows[-1]):
+        rows.pop()
+    if not rows:
+        raise LogError(f"{where}: empty file; expected a header line: {','.join(LOG_NAMES)}")
+    header = [c.strip() for c in rows[0]]
+    if header[0] != "time":
+        raise LogError(f"{where}: the first column is {header[0]!r}, must be 'time' [s]")
+    dup = sorted({c for c in header if header.count(c) > 1})
+    if dup:
+        raise LogError(f"{where}: duplicated column(s) {', '.join(dup)}")
+    missing = [c for c in LOG_NAMES if c not in header]
+    if missing:
+        raise LogError(f"{where}: missing column(s) {', '.join(missing)}; a log needs {','.join(LOG_NAMES)}")
+    body = rows[1:]
+    if len(body) < 2:
+        raise LogError(f"{where}: {len(body)} data row(s); at least 2 are needed (t_0 and one step)")
+    idx = {c: header.index(c) for c in LOG_NAMES}
+    n = len(body)
+    cols = {c: np.empty(n) for c in LOG_NAMES}
+    for r, row in enumerate(body):
+        line = r + 2
+        if len(row) != len(header):
+            raise LogError(f"{where}: line {line} has {len(row)} fields, the header has {len(header)}")
+        for c in LOG_NAMES:
+            cell = row[idx[c]].strip()
+            if c in READINGS and cell == "":
+                cols[c][r] = math.nan
+                continue
+            try:
+                v = float(cell)
+            except ValueError:
+                raise LogError(f"{where}: line {line}, column {c}: {cell!r} is not a number") from None
+            if c not in READINGS and not math.isfinite(v):
+                raise LogError(f"{where}: line {line}, column {c}: {cell!r} must be finite")
+            if c == "gps_new" and v not in (0.0, 1.0):
+                raise LogError(f"{where}: line {line}, column gps_new: {cell!r} must be 0 or 1")
+            cols[c][r] = v
+    t = cols.pop("time")
+    dt = np.diff(t)
+    bad = np.flatnonzero(~(dt > 0.0))
+    if bad.size:
+        k = int(bad[0]) + 1
+        raise LogError(f"{where}: line {k + 2}, column time: {float(t[k])!r} s is not after the previous "
+                       f"row's {float(t[k - 1])!r} s (time must increase strictly)")
+    h = float(dt[0])
+    off = np.flatnonzero(np.abs(dt - h) > STEP_RTOL * h)
+    if off.size:
+        k = int(off[0]) + 1
+        raise LogError(f"{where}: line {k + 2}, column time: step {float(dt[k - 1]):.9g} s differs from the first "
+                       f"step {h:.9g} s; a constant step is required (resample the log)")
+    h = _nice_step(float((t[-1] - t[0]) / (n - 1)))
+    return SensorLog(t, cols, h, where)
+
+
+def read_sensor_log(path: str | Path) -> SensorLog:
+    """Read and validate a sensor log file (:func:`parse_sensor_log`)."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise LogError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise LogError(f"{p}: is a folder, expected a CSV file") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise LogError(f"{p}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
+    return parse_sensor_log(text, str(p))
+
+
+def format_table(columns, data: np.ndarray, fmt: str = "%.17g") -> bytes:
+    """CSV bytes: header line, then one row per line (17 digits: lossless)."""
+    buf = io.StringIO()
+    np.savetxt(buf, np.asarray(data, dtype=float), fmt=fmt, delimiter=",", header=",".join(columns),
+               comments="")
+    return buf.getvalue().encode("ascii")
+
+
+def log_from_results(columns, data: np.ndarray, sensors: str = "Sensors",
+                     controller: str = "SMC") -> tuple[list[str], np.ndarray]:
+    """A sensor log from a closed-loop result table (results.csv or a RunResult).
+
+    Row k of the table holds the sensor outputs at t_k (readings of the state
+    at t_k) and the controller's command computed at t_k, which the master
+    holds over [t_k, t_{k+1}].  The log's row k needs the command held over
+    [t_{k-1}, t_k], so the u columns are shifted down by one row; row 0's u,
+    unused, repeats row 1's.
+
+    Returns
+    -------
+    columns : list of str
+        :data:`LOG_NAMES`.
+    data : ndarray, shape (n, 18)
+    """
+    columns = list(columns)
+    data = np.asarray(data, dtype=float)
+
+    def col(name):
+        try:
+            return data[:, columns.index(name)]
+        except ValueError:
+            raise LogError(f"results table has no column {name!r}") from None
+
+    if data.shape[0] < 2:
+        raise LogError("results table has fewer than 2 rows")
+    out = np.empty((data.shape[0], len(LOG_NAMES)))
+    out[:, 0] = col("time")
+    for j, name in enumerate(LOG_NAMES[1:14], start=1):
+        out[:, j] = col(f"{sensors}.{name}")
+    for j, name in enumerate(COMMANDS, start=14):
+        u = col(f"{controller}.{name}")
+        out[1:, j] = u[:-1]
+        out[0, j] = u[0]
+    return list(LOG_NAMES), out
+
+
+@dataclass
+class EstimateResult:
+    """Estimator outputs per log row (``time`` then :data:`OUTPUT_COLUMNS`)."""
+
+    columns: list
+    data: np.ndarray
+    completed: bool
+    end_reason: str
+    logs: list = field(default_factory=list)
+
+    def column(self, name: str) -> np.ndarray:
+        return self.data[:, self.columns.index(name)]
+
+
+_STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+def run_estimator(log: SensorLog, fmu_path: str | Path, parameters: Optional[dict] = None,
+                  log_sink: Optional[Callable[[str], None]] = None,
+                  instance_name: str = "FTCEKF") -> EstimateResult:
+    """Drive FTCEKF.fmu alone through fmpy over a sensor log.
+
+    Parameters
+    ----------
+    log : SensorLog
+    fmu_path : path of FTCEKF.fmu
+    parameters : dict, optional
+        FMU parameter name -> value; ``step_size_s`` defaults to the log's step.
+    log_sink : callable, optional
+        Receives each FMU log line (``[warning] FTCEKF: ...``).
+
+    Returns
+    -------
+    EstimateResult
+        Every row computed; ``completed`` is False (with the FMU's reason) if a
+        step was refused (fmi2Discard / fmi2Error).
+
+    Raises
+    ------
+    EstimateError
+        The FMU lacks a needed variable, a parameter is unknown or refused.
+    """
+    from fmpy import read_model_description
+    from fmpy.fmi1 import FMICallException, calloc, free
+    from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2StepFinishedTYPE)
+
+    fmu_path = Path(fmu_path)
+    if not fmu_path.exists():
+        raise EstimateError(f"{fmu_path}: no such FMU (run `ftcekf build`)")
+    md = read_model_description(str(fmu_path))
+    if md.coSimulation is None:
+        raise EstimateError(f"{fmu_path}: not a co-simulation FMU")
+    mv = {v.name: v for v in md.modelVariables}
+    for name in REAL_INPUTS + ("gps_new",):
+        if name not in mv or mv[name].causality != "input":
+            raise EstimateError(f"{fmu_path}: has no input {name!r}: not an FTCEKF estimator FMU")
+    for name in OUTPUT_COLUMNS:
+        if name not in mv or mv[name].causality != "output":
+            raise EstimateError(f"{fmu_path}: has no output {name!r}: not an FTCEKF estimator FMU")
+    params = {"step_size_s": log.step_s}
+    params.update(parameters or {})
+    for name in params:
+        if name not in mv or mv[name].causality != "parameter":
+            known = ", ".join(v.name for v in md.modelVariables if v.causality == "parameter")
+            raise EstimateError(f"FTCEKF.fmu has no parameter {name!r}; parameters: {known}")
+
+    logs: list[str] = []
+    n_err = [0]
+
+    def _log(env, inst, status, category, message):
+        text = message.decode("utf-8", "replace") if message else ""
+        text = text.removeprefix(f"{instance_name}: ")  # the slave prefixes its instance name
+        line = f"[{_STATUS[status] if 0 <= status < 6 else status}] {instance_name}: {text}"
+        logs.append(line)
+        if status >= 3:
+            n_err[0] += 1
+        if log_sink is not None:
+            log_sink(line)
+
+    callbacks = fmi2CallbackFunctions()
+    log_cb = fmi2CallbackLoggerTYPE(_log)
+    callbacks.logger = log_cb
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    callbacks.stepFinished = fmi2StepFinishedTYPE()
+
+    n = len(log)
+    h = log.step_s
+    t0 = float(log.time_s[0])
+    columns = ["time", *OUTPUT_COLUMNS]
+    data = np.empty((n, len(columns)))
+    data[:, 0] = log.time_s
+    in_vr = [mv[c].valueReference for c in REAL_INPUTS]
+    gps_vr = [mv["gps_new"].valueReference]
+    real_out = [c for c in OUTPUT_COLUMNS if mv[c].type == "Real"]
+    real_vr = [mv[c].valueReference for c in real_out]
+    real_j = [columns.index(c) for c in real_out]
+    flag_vr = [mv["fault_flag"].valueReference]
+    mode_vr = [mv["active_mode"].valueReference]
+    j_flag, j_mode = columns.index("fault_flag"), columns.index("active_mode")
+    inputs = np.column_stack([log.values[c] for c in REAL_INPUTS])
+    gps_new = log.values["gps_new"] != 0.0
+
+    def errors() -> str:
+        errs = [ln for ln in logs if ln.startswith(("[error]", "[fatal]", "[discard]"))]
+        return " | ".join(errs[-2:]) or "no log message"
+
+    with temporary_folder("ftcekf_estimate_") as tmp:
+        extract_fmu(fmu_path, tmp / "fmu")
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(tmp / "fmu"),
+                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+        fmu.instantiate(callbacks=callbacks, loggingOn=True)
+        fatal = False
+
+        def record(row: int) -> None:
+            r = data[row]
+            r[real_j] = fmu.getReal(real_vr)
+            r[j_flag] = float(fmu.getBoolean(flag_vr)[0])
+            r[j_mode] = float(fmu.getInteger(mode_vr)[0])
+
+        try:
+            fmu.setupExperiment(startTime=t0)
+            fmu.enterInitializationMode()
+            for name, value in params.items():
+                _set_parameter(fmu, mv[name], value)
+            fmu.setReal(in_vr, inputs[0].tolist())
+            fmu.setBoolean(gps_vr, [bool(gps_new[0])])
+            before = n_err[0]
+            try:
+                fmu.exitInitializationMode()
+            except FMICallException as exc:
+                fatal = exc.status >= 4
+                raise EstimateError(f"FTCEKF.fmu: initialization failed: {errors()}") from None
+            if n_err[0] > before:
+                raise EstimateError(f"FTCEKF.fmu: initialization failed: {errors()}")
+            record(0)
+            rows, completed, reason = 1, True, "completed"
+            for k in range(1, n):
+                t = t0 + (k - 1) * h
+                fmu.setReal(in_vr, inputs[k].tolist())
+                fmu.setBoolean(gps_vr, [bool(gps_new[k])])
+                try:
+                    fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+                except FMICallException as exc:
+                    fatal = exc.status >= 4
+                    completed = False
+                    reason = (f"fmi2DoStep from t = {t:.6g} s returned {_STATUS[min(exc.status, 5)]}: "
+                              f"{errors()}")
+                    break
+                record(k)
+                rows = k + 1
+            return EstimateResult(columns, data[:rows], completed, reason, logs)
+        finally:
+            if not fatal:
+                try:
+                    fmu.terminate()
+                except Exception:
+                    pass
+                try:
+                    fmu.freeInstance()
+                except Exception:
+                    pass
+
+
+def _set_parameter(fmu, var, value) -> None:
+    vr = [var.valueReference]
+    where = f"FTCEKF.{var.name}"
+    if var.type == "Real":
+        try:
+            fmu.setReal(vr, [float(value)])
+        except (TypeError, ValueError):
+            raise EstimateError(f"{where} is a Real, got {value!r}") from None
+    elif var.type == "Integer":
+        try:
+            iv = int(value)
+        except (TypeError, ValueError):
+            raise EstimateError(f"{where} is an Integer, got {value!r}") from None
+        if isinstance(value, bool) or iv != float(value):
+            raise EstimateError(f"{where} is an Integer, got {value!r}")
+        fmu.setInteger(vr, [iv])
+    elif var.type == "Boolean":
+        if isinstance(value, str):
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise EstimateError(f"{where} is a Boolean (true/false), got {value!r}")
+            value = value.lower() in ("true", "1")
+        fmu.setBoolean(vr, [bool(value)])
+    else:
+        fmu.setString(vr, [str(value)])
+
+
+def parse_assignments(items) -> dict:
+    """``NAME=VALUE`` strings -> {name: value} (values kept as strings; typed when set)."""
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise EstimateError(f"--set {item!r}: expected NAME=VALUE")
+        out[name] = value.strip()
+    return out
+
+
+def write_estimates(path: str | Path, result: EstimateResult) -> bytes:
+    """Write the estimates file atomically; returns its bytes."""
+    raw = format_table(result.columns, result.data)
+    atomic_write_bytes(Path(path), raw)
+    return raw
+
+
+# ------------------------------------------------------------------ docs/estimator-fmu.md
+DOC_BEGIN = "<!-- BEGIN GENERATED from FTCEKF.fmu modelDescription.xml by `python -m cosim.estimate --doc` -->"
+DOC_END = "<!-- END GENERATED -->"
+
+
+def _cell(text) -> str:
+    return "" if text is None else str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def variable_tables(fmu_path: str | Path) -> str:
+    """Markdown tables of FTCEKF.fmu's variables, from its modelDescription.xml:
+    inputs and outputs (name, causality, type, unit, meaning), then the
+    parameters with their defaults and ranges."""
+    from fmpy import read_model_description
+    md = read_model_description(str(fmu_path))
+    lines = ["| name | causality | type | unit | meaning |", "|---|---|---|---|---|"]
+    for v in md.modelVariables:
+        if v.causality in ("input", "output"):
+            lines.append(f"| `{v.name}` | {v.causality} | {v.type} | {_cell(v.unit)} | {_cell(v.description)} |")
+    lines += ["", "Parameters (causality parameter, variability fixed: set them before "
+              "fmi2ExitInitializationMode):", "",
+              "| name | type | unit | default | min | max | meaning |", "|---|---|---|---|---|---|---|"]
+    for v in md.modelVariables:
+        if v.causality == "parameter":
+            start = f'"{v.start}"' if v.type == "String" else v.start
+            lines.append(f"| `{v.name}` | {v.type} | {_cell(v.unit)} | {_cell(start)} | {_cell(v.min)} | "
+                         f"{_cell(v.max)} | {_cell(v.description)} |")
+    return "\n".join(lines) + "\n"
+
+
+def generated_block(text: str) -> str:
+    """The generated part of docs/estimator-fmu.md (between the markers)."""
+    try:
+        i = text.index(DOC_BEGIN) + len(DOC_BEGIN)
+        j = text.index(DOC_END, i)
+    except ValueError:
+        raise ValueError("docs/estimator-fmu.md: generated-table markers not found") from None
+    return text[i:j].strip("\n") + "\n"
+
+
+def update_doc(doc_path: str | Path, fmu_path: str | Path) -> bool:
+    """Rewrite the generated tables of ``doc_path``; True if the file changed."""
+    p = Path(doc_path)
+    text = p.read_text()
+    old = generated_block(text)
+    new = variable_tables(fmu_path)
+    if old == new:
+        return False
+    i = text.index(DOC_BEGIN) + len(DOC_BEGIN)
+    j = text.index(DOC_END, i)
+    p.write_text(text[:i] + "\n" + new + text[j:])
+    return True
+
+
+if __name__ == "__main__":  # pragma: no cover - developer tool
+    import argparse
+    ap = argparse.ArgumentParser(description="Regenerate the variable tables of docs/estimator-fmu.md")
+    ap.add_argument("--doc", default="docs/estimator-fmu.md")
+    ap.add_argument("--fmu", default="fmus/FTCEKF.fmu", help="FTCEKF.fmu to read (built if missing/stale "
+                    "when it is in fmus/)")
+    a = ap.parse_args()
+    if Path(a.fmu).parent == Path("fmus"):
+        from cosim.build import build_all
+        build_all(Path("fmus"), names=["FTCEKF"])
+    print(f"{a.doc}: {'updated' if update_doc(a.doc, a.fmu) else 'up to date'}")
