@@ -7,9 +7,11 @@ project's core classes (no FMI): :class:`plant_fmu.plant.PlantCore`,
 Gauss-Seidel order (plant -> sensors -> estimator -> controller, see
 :func:`simulate`).  A test checks that :func:`simulate` reproduces
 ``cosim.inprocess.run_inprocess`` (the four slave classes wired by the SSD) bit for
-bit, so a cost computed here is the cost of the FMU system.  (``cosim.coreloop``,
-planned by the lead, may replace :func:`simulate`; the cost classes only need a
-:class:`Flight`.)
+bit, so a cost computed here is the cost of the FMU system.  It flies the same
+trajectory as :func:`cosim.coreloop.simulate` (also tested bit for bit) and adds
+what the costs need and that loop does not give: the controller's desired attitude
+(phi_d, theta_d of eq. (6)) at every sample, and no sensors or filter at all when
+the controller flies on the true state (about 4x faster for the controller target).
 
 Controller cost, eqs. (54)-(55): e_i1(k) = (e_phi, e_theta, e_psi, e_x, e_y, e_z) at
 sample k = 1..n, with e_phi = phi_d - phi, e_theta = theta_d - theta (phi_d, theta_d:
@@ -51,7 +53,7 @@ import math
 import platform
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -67,7 +69,7 @@ from plant_fmu.plant import EndReason, PlantCore
 from sensors_fmu.core import SensorSuite
 from sensors_fmu.faults import FaultSpec
 
-from cosim.gwo import SearchResult, as_generator, de_minimize, gwo_budget, gwo_minimize
+from cosim.gwo import SearchResult, de_minimize, gwo_budget, gwo_minimize
 
 TARGETS = ("controller", "filter")
 FEEDBACKS = ("truth", "estimate")
@@ -485,8 +487,6 @@ class TuneSpec:
             raise ValueError(f"horizon_s must be a finite number > 0 s, got {h!r}")
         if self.feedback is not None and self.feedback not in FEEDBACKS:
             raise ValueError(f"feedback must be one of {FEEDBACKS}, got {self.feedback!r}")
-        if self.target == "filter" and self.feedback == "truth":
-            pass   # allowed: the filter then does not influence the trajectory
         if self.fault_time_s is not None:
             f = self.fault_time_s
             if not (isinstance(f, (int, float)) and 0.0 < f < h):

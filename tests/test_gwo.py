@@ -54,6 +54,40 @@ def test_rosenbrock_2d(seed):
     assert np.max(np.abs(r.x_best - 1.0)) < 0.02
 
 
+def test_one_iteration_by_hand():
+    """Eqs. (49)-(53) and the documented random stream, re-done independently for iteration 1."""
+    n, d, seed, max_iter = 6, 3, 11, 4
+    lo, hi = np.array([-2.0, -1.0, 0.0]), np.array([2.0, 3.0, 5.0])
+    f = Recording(lambda x: float(np.sum((x - 0.7) ** 2)))
+    gwo_minimize(f, np.column_stack([lo, hi]), n_wolves=n, max_iter=max_iter, seed=seed)
+    P = np.array(f.points)
+    rng = np.random.default_rng(seed)
+    X = lo + (hi - lo) * rng.random((n, d))
+    assert np.array_equal(P[:n], X)
+    fx = np.array([f.f(x) for x in X])
+    lead = X[np.argsort(fx, kind="stable")[:3]]                    # alpha, beta, delta
+    a = 2.0 - 2.0 * 1 / max_iter                                   # eq. (50), n = 1
+    r = rng.random((2, 3, n, d))
+    moved = []
+    for j in range(3):
+        A = 2.0 * a * r[0, j] - a                                  # eq. (49)
+        B = 2.0 * r[1, j]
+        D = np.abs(B * lead[j] - X)                                # eq. (51)
+        moved.append(lead[j] - A * D)                              # eq. (52)
+    X1 = np.clip((moved[0] + moved[1] + moved[2]) / 3.0, lo, hi)   # eq. (53), bounds
+    assert np.array_equal(P[n:2 * n], X1)
+
+
+def test_last_iteration_has_a_zero():
+    """a = 0 at n = max_iter (eq. 50): A = 0, so every wolf lands on the leaders' centroid (eqs. 52-53)."""
+    f = Recording(lambda x: float(np.sum((x - 0.3) ** 2)))
+    gwo_minimize(f, [(-1.0, 1.0)] * 2, n_wolves=5, max_iter=1, seed=2)
+    P = np.array(f.points)
+    first, last = P[:5], P[5:]
+    lead = first[np.argsort([f.f(x) for x in first], kind="stable")[:3]]
+    assert np.allclose(last, (lead[0] + lead[1] + lead[2]) / 3.0, rtol=0, atol=1e-15)
+
+
 def test_history_is_best_so_far():
     r = gwo_minimize(rosenbrock, [(-2.0, 2.0)] * 2, n_wolves=10, max_iter=40, seed=3)
     assert len(r.history_f) == r.n_iterations + 1 == 41

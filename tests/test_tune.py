@@ -47,6 +47,27 @@ def test_core_loop_equals_inprocess_slaves(scenario):
         assert fl.x_hat is None
 
 
+@pytest.mark.parametrize("feedback", ["estimate", "truth"])
+def test_core_loop_equals_coreloop_simulate(feedback):
+    """Same trajectory as the lead's cosim.coreloop.simulate (the tuning loop adds the desired
+    attitude record and skips sensors/filter on truth feedback)."""
+    from cosim.coreloop import LoopConfig
+    from cosim.coreloop import simulate as core_simulate
+    from estimator_fmu.config import FilterTuning
+    from sensors_fmu.faults import FaultSpec
+    faults = (FaultSpec("gyro", "zero", "xyz", 1.0, 0.0, 0.5),)
+    tuning = FilterTuning.preset("optimized")
+    ref = core_simulate(LoopConfig(stop_time_s=2.0, seed=4, faults=faults, tuning=tuning, feedback=feedback))
+    fl = simulate(TABLE2, tuning, TABLE3_HELIX, FlightConfig(horizon_s=2.0, feedback=feedback, sensor_seed=4,
+                                                             faults=faults))
+    assert ref.completed and fl.completed
+    assert np.array_equal(ref.t, fl.t_s)
+    assert np.array_equal(ref.x_true, fl.x)
+    assert np.array_equal(ref.ref_pos, fl.pos_d_m)
+    if feedback == "estimate":
+        assert np.array_equal(ref.x_hat, fl.x_hat)
+
+
 def test_flight_ends_early_on_unstable_gains_and_is_penalised():
     bad = replace(TABLE2, lambda_phi=3 * TABLE2.lambda_phi, k_phi=3 * TABLE2.k_phi)
     fl = simulate(bad, reference=TABLE3_HELIX, config=FlightConfig(horizon_s=2.0))
