@@ -81,8 +81,15 @@ class LoopResult:
     extra: dict = field(default_factory=dict)
 
 
-def simulate(cfg: LoopConfig, record: bool = True) -> LoopResult:
-    """Fly ``cfg`` on the cores; returns the recorded arrays (every row computed)."""
+def simulate(cfg: LoopConfig, record: bool = True, record_filters: bool = False) -> LoopResult:
+    """Fly ``cfg`` on the cores; returns the recorded arrays (every row computed).
+
+    ``record_filters`` (with ``record``) also keeps both filters' own estimates,
+    whichever is active: ``extra["x_cekf1"]`` (n, 12) and ``extra["x_cekf2"]``
+    (n, 12), or None in estimator mode "cekf1", plus ``extra["detector_reason"]``
+    (the detector's reason string, "" if no fault was declared).  It changes
+    nothing else (Monte Carlo campaigns, cosim.campaign).
+    """
     h = cfg.step_size_s
     n_steps = int(round(cfg.stop_time_s / h))
     plant = PlantCore(cfg.truth_params, np.asarray(cfg.x0, float), PlantConfig(n_substeps=cfg.n_substeps))
@@ -107,6 +114,9 @@ def simulate(cfg: LoopConfig, record: bool = True) -> LoopResult:
     flags = np.zeros(rows, bool)
     modes = np.ones(rows, np.int8)
     stats = np.zeros(rows)
+    record_filters = record and record_filters
+    x1 = np.empty((rows, 12)) if record_filters else None
+    x2 = np.empty((rows, 12)) if record_filters and est.cekf2 is not None else None
 
     # t0: sensors measure x0, estimator outputs X0, controller computes u0
     sensors.measure(plant.state, 0)
@@ -125,7 +135,14 @@ def simulate(cfg: LoopConfig, record: bool = True) -> LoopResult:
         st = est.statistic
         stats[i] = st if math.isfinite(st) else 0.0
 
+    def rec_filters(i):
+        x1[i] = est.cekf1.x
+        if x2 is not None:
+            x2[i] = est.cekf2.x
+
     rec(0, 0.0)
+    if record_filters:
+        rec_filters(0)
     completed, reason, last = True, "completed", 0
     for k in range(n_steps):
         t1 = (k + 1) * h
@@ -152,8 +169,15 @@ def simulate(cfg: LoopConfig, record: bool = True) -> LoopResult:
         last = k + 1
         if record:
             rec(k + 1, t1)
+            if record_filters:
+                rec_filters(k + 1)
     n = last + 1 if record else 1
     if not record:
         rec(0, last * h)
+    extra = {"end_time_s": last * h}
+    if record_filters:
+        extra["x_cekf1"] = x1[:n]
+        extra["x_cekf2"] = None if x2 is None else x2[:n]
+        extra["detector_reason"] = est.detector.reason
     return LoopResult(t_arr[:n], xs[:n], xh[:n], us[:n], refs[:n], flags[:n], modes[:n], stats[:n],
-                      completed, reason, est.detection_time_s, {"end_time_s": last * h})
+                      completed, reason, est.detection_time_s, extra)

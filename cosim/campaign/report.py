@@ -1,0 +1,310 @@
+"""Campaign report: report.md, summary.json and PNG figures from the per-run files.
+
+Figures (matplotlib, Agg): delay_hist.png (detection delay distribution per
+grid cell), rmse.png (attitude RMSE per window for CEKF1, CEKF2 and FTCEKF),
+roc.png (threshold sweeps of each detector mode), stat_pre.png (the detector
+statistic's pre-fault extremes against the default thresholds).
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from cosim.archive import atomic_write_bytes
+from cosim.campaign import stats as S
+from cosim.campaign.runner import (ESTIMATORS, NIS_PFA_GRID, PAPER_MU_GRID, WINDOWS, RunStore, _jsonable,
+                                   load_columns, rebuild_table)
+
+EST_LABEL = {"ftcekf": "FTCEKF", "cekf1": "CEKF1", "cekf2": "CEKF2"}
+
+
+def _f(v, fmt="{:.3f}", none="-") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return none
+    return fmt.format(v)
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _fig_delays(cols, summary, path: Path) -> bool:
+    cells = [(c["label"], idx) for (lab, idx), c in zip(S.groups(cols), summary["cells"])
+             if c["detection"]["detected"] > 0]
+    if not cells:
+        return False
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    allv = np.concatenate([cols["detection_delay_s"][idx] for _, idx in cells])
+    allv = allv[np.isfinite(allv)]
+    hi = float(np.percentile(allv, 99.5)) if allv.size else 1.0
+    bins = np.linspace(0.0, max(hi, 0.02) * 1.05, 40)
+    for label, idx in cells:
+        v = cols["detection_delay_s"][idx]
+        v = v[np.isfinite(v)]
+        ax.hist(np.clip(v, 0, bins[-1]), bins=bins, histtype="step", linewidth=1.5,
+                label=f"{label} (n={v.size}, median {np.median(v):.3f} s)")
+    ax.set_xlabel("detection delay after the fault onset [s]")
+    ax.set_ylabel("runs")
+    ax.set_title("Detection delay distribution")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _fig_rmse(summary, path: Path) -> bool:
+    cells = summary["cells"]
+    if not cells:
+        return False
+    plt = _plt()
+    n = len(cells)
+    ncol = min(3, n)
+    nrow = math.ceil(n / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.4 * nrow), squeeze=False)
+    wins = list(WINDOWS)
+    x = np.arange(len(wins))
+    for k, c in enumerate(cells):
+        ax = axes[k // ncol][k % ncol]
+        for j, e in enumerate(ESTIMATORS):
+            means = [c["rmse"][e][w]["mag"]["mean"] for w in wins]
+            p95 = [c["rmse"][e][w]["mag"]["p95"] for w in wins]
+            m = np.array([np.nan if v is None else v for v in means])
+            q = np.array([np.nan if v is None else v for v in p95])
+            ax.bar(x + (j - 1) * 0.27, m, width=0.27, label=EST_LABEL[e])
+            ax.scatter(x + (j - 1) * 0.27, q, marker="_", color="k", s=60, zorder=3)
+        ax.set_xticks(x, wins, fontsize=7)
+        ax.set_yscale("log")
+        ax.set_title(c["label"], fontsize=8)
+        ax.set_ylabel("attitude RMSE magnitude [deg]", fontsize=7)
+        if k == 0:
+            ax.legend(fontsize=7)
+    for k in range(n, nrow * ncol):
+        axes[k // ncol][k % ncol].axis("off")
+    fig.suptitle("Attitude RMSE per window: mean (bars), 95th percentile (ticks)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _fig_roc(summary, path: Path) -> bool:
+    curves = [(c["label"], mode, r) for c in summary["roc_by_case"] for mode, r in c["roc"].items()
+              if r["points"] and r["points"][0]["gyro_fault_runs"] > 0]
+    if not curves:
+        return False
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for label, mode, r in curves:
+        pts = r["points"]
+        pfa = [p["p_fa"] for p in pts]
+        pd = [p["p_d"] for p in pts]
+        a1.plot(pfa, pd, marker="o", label=f"{mode}: {label}")
+        for p in pts:
+            thr = p[r["threshold"]]
+            a1.annotate(f"{thr:.0e}" if mode == "nis" else f"{thr:g}", (p["p_fa"], p["p_d"]), fontsize=5)
+        med = [p["delay_s"]["median"] for p in pts]
+        xs = np.arange(len(pts))
+        a2.plot(xs, [np.nan if v is None else v for v in med], marker="o", label=f"{mode}: {label}")
+    a1.set_xlabel("P(false alarm before the fault) per flight")
+    a1.set_ylabel(f"P(detected within {curves[0][2]['horizon_s']:g} s, no earlier alarm)")
+    a1.set_xlim(-0.02, 1.02)
+    a1.set_ylim(-0.02, 1.02)
+    a1.set_title("ROC of the detector statistic (threshold sweep)")
+    a1.legend(fontsize=6)
+    a2.set_xlabel("threshold index (nis: pfa 1e-1 ... 1e-14; paper: mu 1.0 ... 3.0905)")
+    a2.set_ylabel("median detection delay [s]")
+    a2.set_title("Delay of the statistic test alone")
+    a2.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _fig_stat(cols, path: Path) -> bool:
+    if "detector_mode" not in cols:
+        return False
+    sel = np.nonzero(cols["detector_mode"] == "nis")[0]
+    if not sel.size:
+        return False
+    from scipy.stats import chi2
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    hi = cols["stat_max_pre"][sel]
+    lo = cols["stat_min_pre"][sel]
+    ax.hist(hi[np.isfinite(hi)], bins=40, alpha=0.6, label="max before the fault")
+    ax.hist(lo[np.isfinite(lo)], bins=40, alpha=0.6, label="min before the fault")
+    n = int(np.nanmedian(cols["window"][sel]))
+    for a, ls in ((1e-6, "-"), (1e-10, "--")):
+        ax.axvline(chi2.isf(a, 3 * n) / n, color="r", ls=ls, lw=1, label=f"thresholds pfa {a:g}")
+        ax.axvline(chi2.ppf(a, 3 * n) / n, color="r", ls=ls, lw=1)
+    ax.set_xlabel(f"window-mean gyro NIS (window {n}; chi2(3N)/N, mean 3)")
+    ax.set_ylabel("runs")
+    ax.set_title("NIS detector statistic, armed pre-fault extremes per run")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _det_table(summary) -> list[str]:
+    L = ["| cell | runs | completed | errors | false alarms | FA per flight hour (95 % upper) | gyro faults | "
+         "detected | missed | delay median / p95 / max [s] | reasons |",
+         "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for c in summary["cells"]:
+        d = c["detection"]
+        dl = d["delay_s"]
+        rs = ", ".join(f"{k} {v}" for k, v in sorted(d["reasons"].items())) or "-"
+        if d["false_alarms"]:
+            rs += "; false alarms: " + ", ".join(f"{k} {v}" for k, v in sorted(d["false_alarm_reasons"].items()))
+        L.append(f"| {c['label']} | {d['runs']} | {d['completed']} | {d['errors']} | {d['false_alarms']} | "
+                 f"{_f(d['false_alarms_per_h'], '{:.3g}')} ({_f(d['false_alarms_per_h_upper95'], '{:.3g}')}) "
+                 f"over {d['exposure_h']:.3g} h | {d['gyro_fault_runs']} | {d['detected']} | {d['missed']} | "
+                 f"{_f(dl['median'])} / {_f(dl['p95'])} / {_f(dl['max'])} | {rs} |")
+    return L
+
+
+def _rmse_tables(summary) -> list[str]:
+    L = []
+    for c in summary["cells"]:
+        L += [f"#### {c['label']}", "",
+              "| estimator | window | n | roll mean / std / p95 | pitch mean / std / p95 | yaw mean / std / p95 | "
+              "magnitude mean / p95 |", "|---|---|---|---|---|---|---|"]
+        for e in ESTIMATORS:
+            for w in WINDOWS:
+                r = c["rmse"][e][w]
+                if not r["mag"]["n"]:
+                    continue
+                cell = [f"{_f(r[a]['mean'])} / {_f(r[a]['std'])} / {_f(r[a]['p95'])}" for a in ("roll", "pitch", "yaw")]
+                L.append(f"| {EST_LABEL[e]} | {w} | {r['mag']['n']} | " + " | ".join(cell) +
+                         f" | {_f(r['mag']['mean'])} / {_f(r['mag']['p95'])} |")
+        L.append("")
+    return L
+
+
+def _roc_tables(summary) -> list[str]:
+    L = []
+    for c in summary["roc_by_case"]:
+        for mode, r in c["roc"].items():
+            L += [f"#### {mode} detector, {c['label']} ({r['runs']} runs)", "",
+                  f"| {r['threshold']} | P(FA) per flight | false alarms | FA per h | P(detect <= {r['horizon_s']:g} s) "
+                  f"| delay median [s] |", "|---|---|---|---|---|---|"]
+            for p in r["points"]:
+                thr = p[r["threshold"]]
+                L.append(f"| {thr:g} | {p['p_fa']:.3f} | {p['false_alarms']} | {_f(p['false_alarms_per_h'], '{:.3g}')} | "
+                         f"{_f(p['p_d'])} | {_f(p['delay_s']['median'])} |")
+            L.append("")
+    return L
+
+
+def _hover_section(summary) -> list[str]:
+    h = summary.get("hover_dead_gyro") or {}
+    if not h:
+        return []
+    L = ["## Dead gyro in hover", "",
+         "In a steady hover the true body rates are ~0, so a gyro that outputs exactly 0 reads what a healthy "
+         "one reads on average: the innovation of CEKF1 does not grow, and a mean (upper-tail) NIS test cannot "
+         "see the failure.  Only the vanished noise (NIS lower tail, valid when R2 is the true gyro noise "
+         "variance) or the exact repeats (stuck check) reveal it; a noise-free dead gyro in a perfect hover "
+         "could not be detected at all.  The paper's likelihood (w = the reading) rises whenever the readings "
+         "are near 0, so in hover it fires on a healthy gyro too (false alarms).  With feedback = estimate the "
+         "closed loop on the noisy estimate keeps the vehicle moving and the innovation shows the failure.  "
+         "Measured:", "",
+         "| cell | runs | detected | missed | false alarms | delay median [s] | reasons | NIS/NL 1 s after onset "
+         "(min .. max) | CEKF1 RMSE ]tf,tf+30] mag mean [deg] | FTCEKF RMSE ]tf,tf+30] mag mean [deg] |",
+         "|---|---|---|---|---|---|---|---|---|---|"]
+    for lab, d in h.items():
+        rs = ", ".join(f"{k} {v}" for k, v in sorted(d["reasons"].items())) or "-"
+        L.append(f"| {lab} | {d['runs']} | {d['detected']} | {d['missed']} | {d['false_alarms']} | "
+                 f"{_f(d['delay_s']['median'])} | {rs} | {_f(d['stat_post1s_min']['min'])} .. "
+                 f"{_f(d['stat_post1s_max']['max'])} | {_f(d['rmse']['cekf1']['post30']['mag']['mean'])} | "
+                 f"{_f(d['rmse']['ftcekf']['post30']['mag']['mean'])} |")
+    L.append("")
+    return L
+
+
+def write_report(out_dir: Path, echo: Optional[Callable[[str], None]] = None) -> Path:
+    """Rebuild the table, compute the statistics and write report.md, summary.json and the figures."""
+    out_dir = Path(out_dir)
+    rebuild_table(out_dir)
+    cols = load_columns(out_dir)
+    man = RunStore(out_dir).read_manifest() or {}
+    summary = S.summarize(cols) if cols else {"runs": 0, "cells": [], "hover_dead_gyro": {}}
+    atomic_write_bytes(out_dir / "summary.json", (json.dumps(_jsonable(summary), indent=2) + "\n").encode())
+    figs = {}
+    if cols:
+        for name, fn in (("delay_hist.png", lambda p: _fig_delays(cols, summary, p)),
+                         ("rmse.png", lambda p: _fig_rmse(summary, p)),
+                         ("roc.png", lambda p: _fig_roc(summary, p)),
+                         ("stat_pre.png", lambda p: _fig_stat(cols, p))):
+            if fn(out_dir / name):
+                figs[name] = True
+    n = summary["runs"]
+    L = [f"# Campaign {man.get('name', '?')}", "", man.get("description", ""), "",
+         f"{n} runs on disk of {man.get('n_runs', '?')} ({man.get('draws', '?')} draws x "
+         f"{len(man.get('cells', [])) or 1} grid cells).  Every run is one core-loop flight "
+         "(cosim.coreloop.simulate, the FMUs' core code); CEKF1 and CEKF2 are the two filters of the "
+         "FTCEKF running on the same flight (the controller flies on the FTCEKF output), so their columns "
+         "show each filter alone on identical data.", ""]
+    if n:
+        wt = S.describe(cols["wall_time_s"])
+        L += [f"Wall time per run: mean {_f(wt['mean'], '{:.2f}')} s, median {_f(wt['median'], '{:.2f}')} s "
+              f"(per worker process; the campaign's elapsed time is in the CLI output).", ""]
+    L += ["## Detection", "", "False alarm: declared before the onset or without a fault (latched, at most one "
+          "per flight).  Delay: declaration minus the onset sample.  Reasons: what failed at the declaration "
+          "(stuck = identical readings, nis_upper / nis_lower = chi-square tails, likelihood = eq. (48)).", ""]
+    L += _det_table(summary) + [""]
+    if figs.get("delay_hist.png"):
+        L += ["![detection delays](delay_hist.png)", ""]
+    L += ["## Attitude RMSE [deg]", "", "Windows relative to the fault onset tf (nominal flights: tf = end): " +
+          "; ".join(f"{k} = {v}" for k, v in WINDOWS.items()) + ".  Mean / standard deviation / 95th percentile "
+          "over completed runs.", ""]
+    if figs.get("rmse.png"):
+        L += ["![RMSE](rmse.png)", ""]
+    L += _rmse_tables(summary)
+    L += ["## ROC / threshold sweep", "",
+          "Each run's detector statistic trace (window-mean gyro NIS, or NL of eq. (47)) re-tested against "
+          f"a threshold grid with the run's persistence: NIS pfa (both tails) {', '.join(f'{a:g}' for a in NIS_PFA_GRID)}; "
+          f"paper mu {', '.join(f'{a:g}' for a in PAPER_MU_GRID)}.  The NIS sweep covers the chi-square test "
+          "alone (the stuck and NaN checks are not in it).  Exact up to the run's own declaration: after the "
+          "switch to CEKF2 the flight would have differed under another threshold.  Pooled per case (all grid "
+          "cells of one detector setting): P(FA) over every flight's armed pre-fault time, P(detect) over the "
+          "gyro-fault flights.", ""]
+    if figs.get("roc.png"):
+        L += ["![ROC](roc.png)", ""]
+    if figs.get("stat_pre.png"):
+        L += ["![NIS statistic](stat_pre.png)", ""]
+    L += _roc_tables(summary)
+    L += _hover_section(summary)
+    vf = out_dir / "verify_fmu.json"
+    if vf.exists():
+        v = json.loads(vf.read_text())
+        L += ["## FMU cross-check", "",
+              f"{len(v.get('runs', []))} of {v.get('expressible_runs')} FMU-expressible runs re-flown through the four "
+              f"FMUs (cosim.master.run_system): " +
+              ("all bit-identical to the core path (arrays and metrics)." if v.get("all_identical") else
+               "DIFFERENCES found, see verify_fmu.json."), ""]
+        if v.get("not_expressible"):
+            L += ["Not expressible as FMU parameters: " +
+                  "; ".join(f"{k} ({c} runs)" for k, c in v["not_expressible"].items()), ""]
+        L += ["| run | cell | stop [s] | bit-identical | metrics differing | FMU wall [s] | core wall [s] |",
+              "|---|---|---|---|---|---|---|"]
+        for e in v.get("runs", []):
+            L.append(f"| {e['run_id']} | {e['cell']} | {e['stop_time_s']:g} | {e['arrays_bit_identical']} | "
+                     f"{len(e['metrics_differing'])} | {e['fmu_wall_s']:.1f} | {e['core_wall_s']:.1f} |")
+        L.append("")
+    path = out_dir / "report.md"
+    atomic_write_bytes(path, ("\n".join(L) + "\n").encode())
+    if echo:
+        echo(f"wrote {path}")
+    return path
