@@ -205,7 +205,9 @@ def test_two_fmus_and_the_installed_project_coexist_in_one_interpreter(fmu_dir):
     assert installed is plant_fmu.dynamics
     files = {Path(m.__file__).resolve() for m in copies.values()} | {Path(installed.__file__).resolve()}
     assert len(files) == 5                          # four bundled copies + the installed one
-    assert Path(installed.__file__).resolve().parent.parent.name == "src"
+    # the installed project (src/ in an editable install, site-packages otherwise) is not a bundled copy
+    assert "resources" not in Path(installed.__file__).resolve().parts
+    assert not any(p in installed.__file__ for p in pre.values())
     for n, m in copies.items():
         assert pre[n] in m.__file__ and "resources" in Path(m.__file__).parts
     # the estimator's field constant is its own copy, equal in value to the installed one
