@@ -106,16 +106,18 @@ def _fig_roc(summary, path: Path) -> bool:
     for label, mode, r in curves:
         pts = r["points"]
         pfa = [p["p_fa"] for p in pts]
-        pd = [p["p_d"] for p in pts]
+        pd = [np.nan if p["p_d"] is None else p["p_d"] for p in pts]
         a1.plot(pfa, pd, marker="o", label=f"{mode}: {label}")
         for p in pts:
+            if p["p_d"] is None:
+                continue
             thr = p[r["threshold"]]
             a1.annotate(f"{thr:.0e}" if mode == "nis" else f"{thr:g}", (p["p_fa"], p["p_d"]), fontsize=5)
         med = [p["delay_s"]["median"] for p in pts]
         xs = np.arange(len(pts))
         a2.plot(xs, [np.nan if v is None else v for v in med], marker="o", label=f"{mode}: {label}")
     a1.set_xlabel("P(false alarm before the fault) per flight")
-    a1.set_ylabel(f"P(detected within {curves[0][2]['horizon_s']:g} s, no earlier alarm)")
+    a1.set_ylabel(f"P(detected within {curves[0][2]['horizon_s']:g} s | no earlier alarm)")
     a1.set_xlim(-0.02, 1.02)
     a1.set_ylim(-0.02, 1.02)
     a1.set_title("ROC of the detector statistic (threshold sweep)")

@@ -19,8 +19,8 @@ Definitions
   95th percentile over the runs that reached the window.
 * ROC: per threshold of the grid (runner.NIS_PFA_GRID / PAPER_MU_GRID), the
   fraction of flights with a pre-fault alarm (P_FA), the false alarms per armed
-  pre-fault hour, and the fraction of gyro-fault flights declared within
-  ``horizon_s`` of the onset without an earlier false alarm (P_D).
+  pre-fault hour, and, among the gyro-fault flights without a pre-fault alarm
+  at that threshold, the fraction declared within ``horizon_s`` of the onset (P_D).
 """
 from __future__ import annotations
 
@@ -150,7 +150,7 @@ def roc(cols: dict, idx=None, horizon_s: float = 1.0) -> dict:
             pts.append({label: thr, "p_fa": float(fa.mean()), "false_alarms": int(fa.sum()),
                         "false_alarms_per_h": (float(fa.sum()) / hours) if hours > 0 else None,
                         "gyro_fault_runs": int(gyro.sum()),
-                        "p_d": float(det.sum() / gyro.sum()) if gyro.any() else None,
+                        "p_d": float(det.sum() / (gyro & ~fa).sum()) if (gyro & ~fa).any() else None,
                         "delay_s": describe(dl[gyro & ~fa])})
         out[mode] = {"threshold": label, "horizon_s": horizon_s, "runs": int(sel.size), "points": pts}
     return out
