@@ -16,8 +16,8 @@ import pytest
 
 from cosim.campaign import stats as S
 from cosim.campaign.runner import (CampaignError, CampaignInterrupted, NIS_PFA_GRID, _completions, execute,
-                                   flight_metrics, load_columns, rebuild_table, run_task, task_of, verify_fmu)
-from cosim.campaign.spec import RunParams, SpecError, load_spec, make_params, parse_spec
+                                   flight_metrics, load_columns, run_task, task_of, verify_fmu)
+from cosim.campaign.spec import SpecError, load_spec, make_params, parse_spec
 from cosim.coreloop import simulate
 
 ROOT = Path(__file__).resolve().parents[1]

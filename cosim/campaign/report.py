@@ -199,11 +199,13 @@ def _roc_tables(summary) -> list[str]:
     for c in summary["roc_by_case"]:
         for mode, r in c["roc"].items():
             L += [f"#### {mode} detector, {c['label']} ({r['runs']} runs)", "",
-                  f"| {r['threshold']} | P(FA) per flight | false alarms | FA per h | P(detect <= {r['horizon_s']:g} s) "
+                  f"| {r['threshold']} | P(FA) per flight | false alarms | FA per h | "
+                  f"P(detect <= {r['horizon_s']:g} s | no FA) "
                   f"| delay median [s] |", "|---|---|---|---|---|---|"]
             for p in r["points"]:
                 thr = p[r["threshold"]]
-                L.append(f"| {thr:g} | {p['p_fa']:.3f} | {p['false_alarms']} | {_f(p['false_alarms_per_h'], '{:.3g}')} | "
+                L.append(f"| {thr:g} | {p['p_fa']:.3f} | {p['false_alarms']} | "
+                         f"{_f(p['false_alarms_per_h'], '{:.3g}')} | "
                          f"{_f(p['p_d'])} | {_f(p['delay_s']['median'])} |")
             L.append("")
     return L
@@ -276,7 +278,8 @@ def write_report(out_dir: Path, echo: Optional[Callable[[str], None]] = None) ->
     L += _rmse_tables(summary)
     L += ["## ROC / threshold sweep", "",
           "Each run's detector statistic trace (window-mean gyro NIS, or NL of eq. (47)) re-tested against "
-          f"a threshold grid with the run's persistence: NIS pfa (both tails) {', '.join(f'{a:g}' for a in NIS_PFA_GRID)}; "
+          "a threshold grid with the run's persistence: NIS pfa (both tails) "
+          f"{', '.join(f'{a:g}' for a in NIS_PFA_GRID)}; "
           f"paper mu {', '.join(f'{a:g}' for a in PAPER_MU_GRID)}.  The NIS sweep covers the chi-square test "
           "alone (the stuck and NaN checks are not in it).  Exact up to the run's own declaration: after the "
           "switch to CEKF2 the flight would have differed under another threshold.  Pooled per case (all grid "

@@ -36,7 +36,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from cosim.archive import atomic_write_bytes
-from cosim.campaign.spec import CampaignSpec, RunParams, RunSpec, SpecError, make_params, spec_from_source
+from cosim.campaign.spec import CampaignSpec, RunParams, RunSpec, make_params, spec_from_source
 
 FORMAT_VERSION = 1
 
@@ -310,8 +310,11 @@ def record_row(rec: dict) -> dict:
 
 
 #: Table columns that hold text (every other column is numeric or boolean).
-STRING_COLUMNS = frozenset(["run_id", "cell_label", "case_label", "params_hash", "end_reason", "detector_reason", "error",
-                            "worker"] + [f.name for f in fields(RunParams) if isinstance(getattr(RunParams(), f.name), str)])
+STRING_COLUMNS = frozenset(["run_id", "cell_label", "case_label", "params_hash", "end_reason", "detector_reason",
+                            "error", "worker"]
+                           + [f.name for f in fields(RunParams) if isinstance(getattr(RunParams(), f.name), str)])
+#: Metrics that exist on the core path only (not FMU outputs): skipped by the FMU cross-check.
+_CORE_ONLY = ("rmse_cekf1", "rmse_cekf2", "cekf1_", "cekf2_")
 
 
 def rows_to_columns(rows: list[dict]) -> dict[str, np.ndarray]:
@@ -566,8 +569,9 @@ def verify_fmu(spec: CampaignSpec, out_dir: Path, k: int, fmu_dir: Path, draws: 
     with the core path: the FTCEKF estimate arrays and every FTCEKF metric.
 
     Runs are taken evenly spaced over the campaign's FMU-expressible runs
-    (trajectory helix or hover, no gusts).  Writes ``out_dir/verify_fmu.json``.
-    CEKF1/CEKF2 estimates are not FMU outputs: only the FTCEKF output is compared.
+    (trajectory helix or hover, no gusts) in cell-major order, so they cover the
+    grid cells.  Writes ``out_dir/verify_fmu.json``.  CEKF1/CEKF2 estimates are
+    not FMU outputs: only the FTCEKF output is compared.
     """
     from cosim.coreloop import simulate
     from cosim.master import MasterConfig, run_system
@@ -575,7 +579,8 @@ def verify_fmu(spec: CampaignSpec, out_dir: Path, k: int, fmu_dir: Path, draws: 
     from plant_fmu.params import STATE_NAMES
 
     runs = spec.expand(draws)
-    cand = [r for r in runs if r.params.fmu_expressible()[0]]
+    # cell-major order, so evenly spaced picks cover the grid cells (and the draws within them)
+    cand = sorted((r for r in runs if r.params.fmu_expressible()[0]), key=lambda r: (r.cell, r.draw))
     skipped = {}
     for r in runs:
         ok, why = r.params.fmu_expressible()
@@ -617,7 +622,7 @@ def verify_fmu(spec: CampaignSpec, out_dir: Path, k: int, fmu_dir: Path, draws: 
                        and np.array_equal(xh, core.x_hat))
         diffs = {}
         for key, v in m_core.items():
-            if key.startswith(("rmse_cekf1", "rmse_cekf2", "cekf1_", "cekf2_")) or key in ("end_reason", "detector_reason"):
+            if key.startswith(_CORE_ONLY) or key in ("end_reason", "detector_reason"):
                 continue
             w = m_fmu.get(key)
             if isinstance(v, float) and isinstance(w, float):
@@ -630,7 +635,7 @@ def verify_fmu(spec: CampaignSpec, out_dir: Path, k: int, fmu_dir: Path, draws: 
         if stored is not None and stored.get("params_hash") == r.params_hash():
             rec_diff = {}
             for key, v in stored["metrics"].items():
-                if key not in m_fmu or key.startswith(("rmse_cekf1", "rmse_cekf2", "cekf1_", "cekf2_")) or key == "detector_reason":
+                if key not in m_fmu or key.startswith(_CORE_ONLY) or key == "detector_reason":
                     continue
                 w = _jsonable(m_fmu[key])
                 if v != w:
