@@ -58,11 +58,12 @@ class LoopConfig:
     model_params: QuadrotorParams = TABLE4      # what estimator and controller believe
     tuning: FilterTuning = FilterTuning()
     detector: DetectorConfig = DetectorConfig()
+    monitor: Optional[DetectorConfig] = None    # passive second detector (FTCEKF monitor)
     estimator_mode: str = "ftcekf"              # "cekf1" | "ftcekf"
     feedback: str = "estimate"                  # "estimate" | "truth"
     wind: WindConfig = WindConfig()
     x0: tuple = (0.0,) * 12
-    n_substeps: int = 4
+    n_substeps: int = 2             # plant RK4 sub-steps (PlantConfig)
 
 
 @dataclass
@@ -87,15 +88,17 @@ def simulate(cfg: LoopConfig, record: bool = True, record_filters: bool = False)
     ``record_filters`` (with ``record``) also keeps both filters' own estimates,
     whichever is active: ``extra["x_cekf1"]`` (n, 12) and ``extra["x_cekf2"]``
     (n, 12), or None in estimator mode "cekf1", plus ``extra["detector_reason"]``
-    (the detector's reason string, "" if no fault was declared).  It changes
-    nothing else (Monte Carlo campaigns, cosim.campaign).
+    (the detector's reason string, "" if no fault was declared) and, with a
+    ``cfg.monitor`` detector, ``extra["monitor_statistic"]`` (n,),
+    ``extra["monitor_detection_time_s"]`` and ``extra["monitor_reason"]``.  It
+    changes nothing else (Monte Carlo campaigns, cosim.campaign).
     """
     h = cfg.step_size_s
     n_steps = int(round(cfg.stop_time_s / h))
     plant = PlantCore(cfg.truth_params, np.asarray(cfg.x0, float), PlantConfig(n_substeps=cfg.n_substeps))
     sensors = SensorSuite(cfg.noise, gyro_model=cfg.gyro_model, gps_rate_hz=cfg.gps_rate_hz, dt_s=h,
                           faults=list(cfg.faults), seed=cfg.seed)
-    est = FTCEKF(cfg.tuning, cfg.detector, cfg.estimator_mode, cfg.model_params)
+    est = FTCEKF(cfg.tuning, cfg.detector, cfg.estimator_mode, cfg.model_params, monitor=cfg.monitor)
     smc = SMCController(cfg.gains, cfg.model_params, cfg.reference, cfg.smc)
     wind_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x77696E64]))
     w = cfg.wind
@@ -104,6 +107,7 @@ def simulate(cfg: LoopConfig, record: bool = True, record_filters: bool = False)
         a = math.exp(-h / w.gust_tau_s)
         c = math.sqrt(1.0 - a * a) * w.gust_sigma_m_s * np.array([1.0, 1.0, w.vertical_ratio])
     mean = np.asarray(w.mean_m_s, float)
+    wind_active = w.active          # (a property: evaluated once, not per step)
 
     rows = n_steps + 1 if record else 1
     t_arr = np.empty(rows)
@@ -117,6 +121,8 @@ def simulate(cfg: LoopConfig, record: bool = True, record_filters: bool = False)
     record_filters = record and record_filters
     x1 = np.empty((rows, 12)) if record_filters else None
     x2 = np.empty((rows, 12)) if record_filters and est.cekf2 is not None else None
+    mon = est.monitor if record_filters else None
+    mstats = np.zeros(rows) if mon is not None else None
 
     # t0: sensors measure x0, estimator outputs X0, controller computes u0
     sensors.measure(plant.state, 0)
@@ -139,6 +145,9 @@ def simulate(cfg: LoopConfig, record: bool = True, record_filters: bool = False)
         x1[i] = est.cekf1.x
         if x2 is not None:
             x2[i] = est.cekf2.x
+        if mon is not None:
+            ms = mon.statistic
+            mstats[i] = ms if math.isfinite(ms) else 0.0
 
     rec(0, 0.0)
     if record_filters:
@@ -147,7 +156,7 @@ def simulate(cfg: LoopConfig, record: bool = True, record_filters: bool = False)
     for k in range(n_steps):
         t1 = (k + 1) * h
         wind = (0.0, 0.0, 0.0)
-        if w.active:
+        if wind_active:
             if w.gust_sigma_m_s > 0.0:
                 gust = a * gust + c * wind_rng.standard_normal(3)
             wind = tuple((mean + gust).tolist())
@@ -179,5 +188,9 @@ def simulate(cfg: LoopConfig, record: bool = True, record_filters: bool = False)
         extra["x_cekf1"] = x1[:n]
         extra["x_cekf2"] = None if x2 is None else x2[:n]
         extra["detector_reason"] = est.detector.reason
+        if mon is not None:
+            extra["monitor_statistic"] = mstats[:n]
+            extra["monitor_detection_time_s"] = mon.detection_time_s
+            extra["monitor_reason"] = mon.reason
     return LoopResult(t_arr[:n], xs[:n], xh[:n], us[:n], refs[:n], flags[:n], modes[:n], stats[:n],
                       completed, reason, est.detection_time_s, extra)

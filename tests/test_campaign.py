@@ -491,3 +491,27 @@ def test_resume_after_code_change_warns(local_campaign, tmp_path):
     assert any("code changed" in s for s in said)
     man = json.loads((d / "campaign.json").read_text())
     assert man["code_digest_history"] == ["0" * 16] and man["code_digest"] != "0" * 16
+
+
+def test_monitor_mode_spec_and_metrics():
+    with pytest.raises(SpecError, match="monitor_mode"):
+        make_params({"monitor_mode": "nis"})                 # the acting detector's own mode
+    with pytest.raises(SpecError, match="monitor_mode = 'likelihood', allowed: none, nis, paper"):
+        parse_spec({"fixed": {"monitor_mode": "likelihood"}})
+    p = make_params({"duration_s": 10.0, "fault_time_s": 8.0, "fault_mode": "zero", "monitor_mode": "paper"})
+    assert p.monitor().mode == "paper" and p.monitor().mu == p.mu
+    rec = run_task({"run_id": "d0-c0", "draw": 0, "cell": 0, "cell_label": "x", "params_hash": "",
+                    "params": p.to_dict()})
+    m = rec["metrics"]
+    assert m["error"] == ""
+    assert m["detected"] and m["detection_delay_s"] == pytest.approx(0.04)      # stuck check, 3 x 3 samples
+    # the paper test as printed false-alarms on a healthy gyro (docs/campaigns.md) -- measured, not assumed:
+    assert m["monitor_false_alarm"] == (m["monitor_detection_time_s"] < 8.0)
+    assert m["monitor_detector_reason"] == "likelihood"
+    assert "roc_paper_0_fa_s" in m and "roc_nis_0_fa_s" in m
+    cols = {k: np.array([v]) if not isinstance(v, str) else np.array([v], dtype=object) for k, v in
+            {**p.to_dict(), **m, "cell": 0, "cell_label": "x", "run_id": "d0-c0"}.items()}
+    s = S.summarize(cols)
+    assert s["cells"][0]["monitor"]["mode"] == "paper"
+    assert s["cells"][0]["monitor"]["detection"]["false_alarms"] == int(m["monitor_false_alarm"])
+    assert set(s["roc_by_case"][0]["roc"]) == {"nis", "paper"}

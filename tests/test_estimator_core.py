@@ -635,3 +635,56 @@ def test_step_rejects_bad_inputs():
     with pytest.raises(ValueError, match="dt"):
         est.step(m, (0, 0, 0), (0, 0, 0), (0, 0, 0), True, (4.7, 0, 0, 0), 0.0)
     assert est.time_s == 0.0 and np.array_equal(est.x_hat, X0_PAPER)
+
+
+def test_linearize_all_valid_fast_path_is_bit_identical():
+    """all_valid=True skips the row masking (a product by 1.0): same innovation, H, S and update."""
+    model = QuadrotorModel()
+    tun = FilterTuning()
+    stack = MeasurementStack(CEKF1_CHANNELS, tun.r_by_channel(), tun.gyro_model, (22.0, 0.0, -42.0))
+    rng = np.random.default_rng(7)
+    x0 = 0.1 * rng.standard_normal(12)
+    a, b = (CEKF(model, stack, tun.q_diag(), x0, 0.1) for _ in range(2))
+    z = 0.1 * rng.standard_normal(12)
+    valid = np.ones(12)
+    for f, fast in ((a, False), (b, True)):
+        f.predict((2.0, 0.01, -0.02, 0.003), 0.01)
+        f.linearize(z, valid, fast)
+    assert np.array_equal(a.nu, b.nu) and np.array_equal(a.S, b.S) and np.array_equal(a.H, b.H)
+    a.update(), b.update()
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.P, b.P)
+
+
+def test_monitor_detector_is_passive_and_sees_the_same_innovations():
+    """A paper-mode monitor changes nothing in the flight, and its statistic is what an acting
+    paper-mode detector computes on the same innovations until the first switch."""
+    from cosim.coreloop import LoopConfig, simulate
+    faults = (FaultSpec("gyro", "zero", "xyz", 8.0),)
+    base = LoopConfig(stop_time_s=10.0, faults=faults)
+    plain = simulate(base, record_filters=True)
+    mon = simulate(LoopConfig(stop_time_s=10.0, faults=faults, monitor=DetectorConfig(mode="paper")),
+                   record_filters=True)
+    assert np.array_equal(plain.x_hat, mon.x_hat) and np.array_equal(plain.x_true, mon.x_true)
+    assert plain.detection_time_s == mon.detection_time_s
+    assert "monitor_statistic" not in plain.extra
+    # the same detector acting: identical statistic up to its own declaration (then the flight differs)
+    acting = simulate(LoopConfig(stop_time_s=10.0, faults=faults, detector=DetectorConfig(mode="paper")))
+    td = acting.detection_time_s
+    assert td is not None and mon.extra["monitor_detection_time_s"] == td
+    upto = acting.t <= td + 1e-9
+    assert np.array_equal(mon.extra["monitor_statistic"][upto], acting.statistic[upto])
+    assert mon.extra["monitor_reason"] == "likelihood"
+
+
+def test_monitor_state_round_trip():
+    est = FTCEKF(monitor=DetectorConfig(mode="paper"))
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        est.step(rng.standard_normal(3), rng.standard_normal(3), rng.standard_normal(3),
+                 rng.standard_normal(3), True, (2.0, 0.0, 0.0, 0.0), 0.01)
+    st = json.loads(json.dumps(est.get_state()))
+    other = FTCEKF(monitor=DetectorConfig(mode="paper"))
+    other.set_state(st)
+    assert other.monitor.get_state() == est.monitor.get_state()
+    with pytest.raises(ValueError, match="another configuration"):
+        FTCEKF().set_state(st)           # a state with a monitor does not fit an FTCEKF without one

@@ -146,7 +146,7 @@ def _fig_stat(cols, path: Path) -> bool:
     ax.hist(hi[np.isfinite(hi)], bins=40, alpha=0.6, label="max before the fault")
     ax.hist(lo[np.isfinite(lo)], bins=40, alpha=0.6, label="min before the fault")
     n = int(np.nanmedian(cols["window"][sel]))
-    for a, ls in ((1e-6, "-"), (1e-10, "--")):
+    for a, ls in ((1e-8, "-"), (1e-6, "--")):      # the default, and the former default
         ax.axvline(chi2.isf(a, 3 * n) / n, color="r", ls=ls, lw=1, label=f"thresholds pfa {a:g}")
         ax.axvline(chi2.ppf(a, 3 * n) / n, color="r", ls=ls, lw=1)
     ax.set_xlabel(f"window-mean gyro NIS (window {n}; chi2(3N)/N, mean 3)")
@@ -163,13 +163,18 @@ def _det_table(summary) -> list[str]:
     L = ["| cell | runs | completed | errors | false alarms | FA per flight hour (95 % upper) | gyro faults | "
          "detected | missed | delay median / p95 / max [s] | reasons |",
          "|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows = []
     for c in summary["cells"]:
-        d = c["detection"]
+        rows.append((c["label"], c["detection"]))
+        if "monitor" in c:      # the passive detector on the same flights, side by side
+            rows.append((f"{c['label']} -- monitor: {c['monitor']['mode']} (passive, same flights)",
+                         c["monitor"]["detection"]))
+    for label, d in rows:
         dl = d["delay_s"]
         rs = ", ".join(f"{k} {v}" for k, v in sorted(d["reasons"].items())) or "-"
         if d["false_alarms"]:
             rs += "; false alarms: " + ", ".join(f"{k} {v}" for k, v in sorted(d["false_alarm_reasons"].items()))
-        L.append(f"| {c['label']} | {d['runs']} | {d['completed']} | {d['errors']} | {d['false_alarms']} | "
+        L.append(f"| {label} | {d['runs']} | {d['completed']} | {d['errors']} | {d['false_alarms']} | "
                  f"{_f(d['false_alarms_per_h'], '{:.3g}')} ({_f(d['false_alarms_per_h_upper95'], '{:.3g}')}) "
                  f"over {d['exposure_h']:.3g} h | {d['gyro_fault_runs']} | {d['detected']} | {d['missed']} | "
                  f"{_f(dl['median'])} / {_f(dl['p95'])} / {_f(dl['max'])} | {rs} |")

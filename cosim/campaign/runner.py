@@ -52,7 +52,7 @@ WINDOWS = {
 ESTIMATORS = ("ftcekf", "cekf1", "cekf2")
 AXES = ("roll", "pitch", "yaw")
 
-#: ROC grid of the NIS test: the same false-alarm probability on both tails (default 1e-6).
+#: ROC grid of the NIS test: the same false-alarm probability on both tails (default 1e-8).
 NIS_PFA_GRID = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-10, 1e-12, 1e-14)
 #: ROC grid of the paper's test, eq. (48): NL >= mu (paper mu = 3.08125; NL <= 3.0902 for R2 = 0.05).
 PAPER_MU_GRID = (1.0, 2.0, 2.5, 2.8, 3.0, 3.05, 3.07, 3.08, 3.08125, 3.085, 3.088, 3.0895, 3.0905)
@@ -104,7 +104,7 @@ def _first(c: np.ndarray) -> np.ndarray:
     return np.where(c.any(axis=1), np.argmax(c, axis=1), -1)
 
 
-def roc_columns(p: RunParams, t: np.ndarray, stat: np.ndarray) -> dict:
+def roc_columns(p: RunParams, t: np.ndarray, stat: np.ndarray, det=None) -> dict:
     """Threshold sweep of this run's detector statistic trace.
 
     For each grid threshold: ``fa_s`` the time of the first persistent failing
@@ -113,8 +113,10 @@ def roc_columns(p: RunParams, t: np.ndarray, stat: np.ndarray) -> dict:
     window statistic (pfa on both tails; the stuck/NaN checks are not part of the
     sweep); paper mode sweeps mu of eq. (48).  Exact up to the run's own
     detection (after a switch the flight would differ under another threshold).
+    ``det`` (default: the run's acting detector) is the configuration whose
+    statistic ``stat`` is, e.g. the run's passive monitor.
     """
-    det = p.detector()
+    det = p.detector() if det is None else det
     armed = t >= det.arming_delay_s - 1e-9
     tf = p.fault_time
     pre = armed & ((t < tf - 1e-9) if tf is not None else np.ones_like(armed))
@@ -143,7 +145,8 @@ def roc_columns(p: RunParams, t: np.ndarray, stat: np.ndarray) -> dict:
 
 def flight_metrics(p: RunParams, t: np.ndarray, x_true: np.ndarray, estimates: dict, stat: np.ndarray,
                    completed: bool, end_reason: str, detection_time_s: Optional[float],
-                   detector_reason: str = "", pos_ref: Optional[np.ndarray] = None) -> dict:
+                   detector_reason: str = "", pos_ref: Optional[np.ndarray] = None,
+                   monitor: Optional[dict] = None) -> dict:
     """Per-run metrics (flat dict of scalars, NaN for "not applicable").
 
     Parameters
@@ -157,6 +160,12 @@ def flight_metrics(p: RunParams, t: np.ndarray, x_true: np.ndarray, estimates: d
         ``{"ftcekf": (n, 12), "cekf1": (n, 12) or None, "cekf2": (n, 12) or None}``.
     stat : ndarray, shape (n,)
         Detector statistic (window mean NIS or NL of eq. (47)).
+    monitor : dict, optional
+        The run's passive monitor detector: ``{"statistic": (n,), "detection_time_s",
+        "reason"}``; adds ``monitor_*`` detection metrics and its ROC columns.
+        On the same flight, so exact for the monitor as long as the acting detector
+        has not switched (after that the vehicle flies on CEKF2; CEKF1, whose
+        innovations both detectors test, keeps running either way).
     """
     tf = p.fault_time
     planned = p.stop_time_s
@@ -209,6 +218,20 @@ def flight_metrics(p: RunParams, t: np.ndarray, x_true: np.ndarray, estimates: d
                           if sel.any() else math.nan)
     m["max_tilt_deg"] = float(np.degrees(np.max(np.abs(x_true[:, :2])))) if len(t) else math.nan
     m.update(roc_columns(p, t, stat))
+    if monitor is not None:
+        mt = monitor["detection_time_s"]
+        mfa = mt is not None and (tf is None or mt < tf - 1e-9)
+        m["monitor_detection_time_s"] = math.nan if mt is None else float(mt)
+        m["monitor_false_alarm"] = bool(mfa)
+        m["monitor_detected"] = bool(tf is not None and mt is not None and not mfa)
+        m["monitor_missed"] = bool(m["fault_is_gyro"] and mt is None)
+        m["monitor_detection_delay_s"] = float(mt - tf) if m["monitor_detected"] else math.nan
+        m["monitor_detector_reason"] = monitor["reason"]
+        mend = t_end if tf is None else min(tf, t_end)
+        if mfa:
+            mend = min(mend, float(mt))
+        m["monitor_exposure_h"] = max(0.0, mend - arm) / 3600.0
+        m.update(roc_columns(p, t, monitor["statistic"], p.monitor()))
     return m
 
 
@@ -227,9 +250,13 @@ def run_task(task: dict) -> dict:
     try:
         p = run_params(task["params"])
         r = simulate(p.loop_config(), record=True, record_filters=True)
+        mon = None
+        if "monitor_statistic" in r.extra:
+            mon = {"statistic": r.extra["monitor_statistic"], "reason": r.extra["monitor_reason"],
+                   "detection_time_s": r.extra["monitor_detection_time_s"]}
         m = flight_metrics(p, r.t, r.x_true, {"ftcekf": r.x_hat, "cekf1": r.extra["x_cekf1"],
                                              "cekf2": r.extra["x_cekf2"]}, r.statistic, r.completed,
-                           r.end_reason, r.detection_time_s, r.extra["detector_reason"], r.ref_pos)
+                           r.end_reason, r.detection_time_s, r.extra["detector_reason"], r.ref_pos, mon)
         m["error"] = ""
     except Exception as exc:  # a bug or an invalid value: keep the campaign going, record it
         m = {"completed": False, "end_reason": f"error: {type(exc).__name__}: {exc}", "error": repr(exc)}
@@ -311,10 +338,10 @@ def record_row(rec: dict) -> dict:
 
 #: Table columns that hold text (every other column is numeric or boolean).
 STRING_COLUMNS = frozenset(["run_id", "cell_label", "case_label", "params_hash", "end_reason", "detector_reason",
-                            "error", "worker"]
+                            "monitor_detector_reason", "error", "worker"]
                            + [f.name for f in fields(RunParams) if isinstance(getattr(RunParams(), f.name), str)])
 #: Metrics that exist on the core path only (not FMU outputs): skipped by the FMU cross-check.
-_CORE_ONLY = ("rmse_cekf1", "rmse_cekf2", "cekf1_", "cekf2_")
+_CORE_ONLY = ("rmse_cekf1", "rmse_cekf2", "cekf1_", "cekf2_", "monitor_")
 
 
 def rows_to_columns(rows: list[dict]) -> dict[str, np.ndarray]:

@@ -190,6 +190,9 @@ class RunParams:
     mu: float = _DET.mu
     rho: float = _DET.rho
     paper_w_source: str = _DET.paper_w_source
+    #: a passive second detector on the same CEKF1 innovations ("none", "nis" or "paper";
+    #: the run's other detector settings): compares two detectors on the very same flights
+    monitor_mode: str = "none"
 
     # ------------------------------------------------------------ derived
     @property
@@ -237,6 +240,12 @@ class RunParams:
                               persistence=self.persistence, arming_delay_s=self.arming_delay_s,
                               rho=self.rho, mu=self.mu, paper_w_source=self.paper_w_source)
 
+    def monitor(self) -> Optional[DetectorConfig]:
+        """The passive monitor detector of ``monitor_mode`` (None for "none")."""
+        if self.monitor_mode == "none":
+            return None
+        return replace(self.detector(), mode=self.monitor_mode)
+
     def reference(self):
         if self.trajectory == "helix":
             return HelixReference(self.helix_radius_m, self.helix_omega_rad_s, self.helix_climb_m_s,
@@ -259,7 +268,7 @@ class RunParams:
             noise=self.noise, gyro_model=self.gyro_model,
             gps_rate_hz=(None if self.gps_rate_hz == 0.0 else float(self.gps_rate_hz)),
             faults=self.fault_specs(), reference=self.reference(), truth_params=self.truth_params(),
-            model_params=TABLE4, tuning=self.tuning(), detector=self.detector(),
+            model_params=TABLE4, tuning=self.tuning(), detector=self.detector(), monitor=self.monitor(),
             estimator_mode=self.estimator_mode, feedback=self.feedback,
             wind=WindConfig((float(self.wind_x_m_s), float(self.wind_y_m_s), float(self.wind_z_m_s)),
                             float(self.gust_sigma_m_s), float(self.gust_tau_s)))
@@ -316,7 +325,7 @@ _CHOICES: dict[str, tuple] = {
     "noise": tuple(NOISE_PROFILES), "gyro_model": GYRO_MODELS, "trajectory": TRAJECTORIES,
     "fault_sensor": FAULT_SENSORS, "fault_mode": FAULT_MODES, "estimator_mode": SCENARIOS,
     "feedback": FEEDBACKS, "q_preset": tuple(Q_PRESETS), "detector_mode": DETECTOR_MODES,
-    "paper_w_source": PAPER_W_SOURCES,
+    "paper_w_source": PAPER_W_SOURCES, "monitor_mode": ("none",) + tuple(DETECTOR_MODES),
 }
 _POSITIVE = {"duration_s", "step_size_s", "mass_factor", "inertia_factor", "gust_tau_s",
              "Q1", "Q2", "Q3", "Q4", "R1", "R2", "R3", "R4", "mu", "rho"}
@@ -511,6 +520,9 @@ def make_params(values: dict, where: str = "run") -> RunParams:
         p.loop_config()
     except ValueError as exc:
         raise SpecError(f"{where}: {exc}") from None
+    if p.monitor_mode == p.detector_mode:
+        raise SpecError(f"{where}: monitor_mode = {p.monitor_mode!r} is the acting detector's own mode; "
+                        "a monitor compares another mode (or \"none\")")
     if p.fault_active and p.fault_time_s >= p.duration_s:
         raise SpecError(f"{where}: fault_time_s = {p.fault_time_s} s is not before duration_s = {p.duration_s} s")
     return p

@@ -79,24 +79,27 @@ def groups(cols: dict) -> list[tuple[str, np.ndarray]]:
     return out
 
 
-def detection_summary(cols: dict, idx=None) -> dict:
-    """False alarms, missed detections and delays of the selected runs."""
+def detection_summary(cols: dict, idx=None, prefix: str = "") -> dict:
+    """False alarms, missed detections and delays of the selected runs.
+
+    ``prefix = "monitor_"`` summarises the runs' passive monitor detector instead
+    of the acting one (same flights)."""
     i = _idx(cols, idx)
     err = np.array([bool(e) for e in _col(cols, "error", i, "")], bool) if "error" in cols else np.zeros(len(i), bool)
     ok = ~err
     completed = _bool(cols, "completed", i)
-    fa = _bool(cols, "false_alarm", i) & ok
+    fa = _bool(cols, prefix + "false_alarm", i) & ok
     gyro = _bool(cols, "fault_is_gyro", i) & ok
-    detected = _bool(cols, "detected", i) & gyro
-    missed = _bool(cols, "missed", i) & gyro
-    hours = float(np.nansum(_col(cols, "exposure_h", i)[ok]))
+    detected = _bool(cols, prefix + "detected", i) & gyro
+    missed = _bool(cols, prefix + "missed", i) & gyro
+    hours = float(np.nansum(_col(cols, prefix + "exposure_h", i)[ok]))
     k = int(fa.sum())
-    delays = _col(cols, "detection_delay_s", i)[detected]
+    delays = _col(cols, prefix + "detection_delay_s", i)[detected]
     reasons: dict[str, int] = {}
-    for r in _col(cols, "detector_reason", i, "")[detected]:
+    for r in _col(cols, prefix + "detector_reason", i, "")[detected]:
         reasons[str(r) or "?"] = reasons.get(str(r) or "?", 0) + 1
     fa_reasons: dict[str, int] = {}
-    for r in _col(cols, "detector_reason", i, "")[fa]:
+    for r in _col(cols, prefix + "detector_reason", i, "")[fa]:
         fa_reasons[str(r) or "?"] = fa_reasons.get(str(r) or "?", 0) + 1
     fault_active = np.isfinite(_col(cols, "fault_time_s_eff", i))
     return {
@@ -108,7 +111,7 @@ def detection_summary(cols: dict, idx=None) -> dict:
         "detected": int(detected.sum()), "missed": int(missed.sum()),
         "false_alarm_before_gyro_fault": int((fa & gyro).sum()),
         "delay_s": describe(delays), "reasons": reasons, "false_alarm_reasons": fa_reasons,
-        "false_alarm_times_s": describe(_col(cols, "detection_time_s", i)[fa]),
+        "false_alarm_times_s": describe(_col(cols, prefix + "detection_time_s", i)[fa]),
         "wall_time_s": describe(_col(cols, "wall_time_s", i)),
     }
 
@@ -129,10 +132,11 @@ def roc(cols: dict, idx=None, horizon_s: float = 1.0) -> dict:
     """Threshold sweeps of each detector mode present in the selected runs (see module doc)."""
     i = _idx(cols, idx)
     modes = _col(cols, "detector_mode", i, "")
+    monitors = _col(cols, "monitor_mode", i, "none")
     out = {}
     for mode, prefix, grid, label in (("nis", "roc_nis", NIS_PFA_GRID, "pfa"),
                                       ("paper", "roc_paper", PAPER_MU_GRID, "mu")):
-        sel = i[modes == mode]
+        sel = i[(modes == mode) | (monitors == mode)]       # acting or passive (monitor) detector
         if not sel.size or f"{prefix}_0_fa_s" not in cols:
             continue
         tf = _col(cols, "fault_time_s_eff", sel)
@@ -193,8 +197,11 @@ def summarize(cols: dict) -> dict:
     """Everything the report shows, per grid cell, per case (ROC) and overall."""
     out = {"runs": int(len(cols["run_id"])) if cols else 0, "cells": [], "roc_by_case": []}
     for label, idx in groups(cols):
-        out["cells"].append({"label": label, "detection": detection_summary(cols, idx),
-                             "rmse": rmse_summary(cols, idx)})
+        cell = {"label": label, "detection": detection_summary(cols, idx), "rmse": rmse_summary(cols, idx)}
+        mm = sorted(set(str(v) for v in _col(cols, "monitor_mode", idx, "none")) - {"none", ""})
+        if mm:
+            cell["monitor"] = {"mode": ", ".join(mm), "detection": detection_summary(cols, idx, "monitor_")}
+        out["cells"].append(cell)
     for label, idx in case_groups(cols):
         out["roc_by_case"].append({"label": label, "roc": roc(cols, idx)})
     out["hover_dead_gyro"] = hover_dead_gyro(cols)

@@ -198,9 +198,13 @@ class DetectorConfig:
 
     mode: str = "nis"
     window: int = 50
-    pfa_upper: float = 1.0e-6
-    pfa_lower: float = 1.0e-6
-    stuck_count: int = 10
+    # Defaults chosen on campaigns (docs/campaigns.md): at pfa 1e-6 the window-mean NIS
+    # tails gave 4 false alarms in 1000 nominal 200 s helix flights, at 1e-7 and below 0;
+    # stuck_count 3 with persistence 3 declares a zero or stuck gyro 0.03-0.04 s after
+    # the onset (10 gave 0.10-0.11 s).
+    pfa_upper: float = 1.0e-8
+    pfa_lower: float = 1.0e-8
+    stuck_count: int = 3
     persistence: int = 3
     arming_delay_s: float = 5.0
     rho: float = 0.011

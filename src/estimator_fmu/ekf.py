@@ -120,8 +120,10 @@ class CEKF:
         self.h = np.zeros(m)
         self.nu = np.zeros(m)
         self._H_full = stack.new_jacobian()   # dh/dX with constant entries, (m, 12)
-        self.H = np.zeros((m, N_X))           # effective H: skipped rows zeroed, eq. (39)/(42)
-        self._HT = self.H.T
+        self._H_fullT = self._H_full.T
+        self._H_masked = np.zeros((m, N_X))   # H with skipped rows zeroed, eq. (39)/(42)
+        self._H_maskedT = self._H_masked.T
+        self.H = self._H_masked               # effective H of the last linearize (one of the two)
         self.S = np.zeros((m, m))
         self._HP = np.zeros((m, N_X))
         self._KR = np.zeros((N_X, m))
@@ -186,7 +188,7 @@ class CEKF:
             self.healthy = False
 
     # ------------------------------------------------------------------ update
-    def linearize(self, z_full: np.ndarray, valid_full: np.ndarray) -> None:
+    def linearize(self, z_full: np.ndarray, valid_full: np.ndarray, all_valid: bool = False) -> None:
         """Innovation and its covariance at the current X_bar, P_bar (before the update).
 
         Parameters
@@ -194,6 +196,10 @@ class CEKF:
         z_full, valid_full : ndarray, shape (12,)
             Screened readings and use flags from
             :func:`~estimator_fmu.measurement.screen_measurements`.
+        all_valid : bool
+            The caller knows every flag of ``valid_full`` is 1.0: the row masking
+            (a multiplication by 1.0, exact) is skipped and :attr:`H` is the full
+            Jacobian.  Same numbers, two array operations fewer.
 
         Fills :attr:`h`, :attr:`nu`, :attr:`H`, :attr:`S` and :attr:`mask`.
         No measured channel is an angle (uT, rad/s, m, m/s), so no innovation
@@ -205,12 +211,17 @@ class CEKF:
         nu = self.nu
         # innovation Z_k - h(X_bar_k) (eq. (34)), zero on skipped rows
         np.subtract(self.z, self.h, nu)
-        np.multiply(nu, self.mask, nu)
-        # H_k (eq. (39) / (42)) with skipped rows zeroed
-        np.multiply(self._H_full, self._mask_col, self.H)
+        if all_valid:
+            H, HT = self._H_full, self._H_fullT        # H_k (eq. (39) / (42)), every row used
+        else:
+            np.multiply(nu, self.mask, nu)
+            # H_k (eq. (39) / (42)) with skipped rows zeroed
+            H, HT = self._H_masked, self._H_maskedT
+            np.multiply(self._H_full, self._mask_col, H)
+        self.H = H
         # S_k = H_k P_bar_k H_k^T + R_k (eqs. (33), (45))
-        np.dot(self.H, self._P, self._HP)
-        np.dot(self._HP, self._HT, self.S)
+        np.dot(H, self._P, self._HP)
+        np.dot(self._HP, HT, self.S)
         np.add(self.S, self._R, self.S)
         self._linearized = True
 

@@ -51,6 +51,11 @@ class FTCEKF:
         them for model-mismatch studies).
     m_earth_uT : array_like, shape (3,)
         Earth-frame magnetic field the filter assumes [uT].
+    monitor : DetectorConfig, optional
+        A second detector fed the very same CEKF1 innovations and S as
+        ``detector`` but passive: its flag never switches the filter (it is in
+        :attr:`monitor`).  For comparing two detectors on the same flights
+        (campaigns); None (default) runs none.
 
     Notes
     -----
@@ -72,7 +77,7 @@ class FTCEKF:
 
     def __init__(self, tuning: FilterTuning = FilterTuning(), detector: DetectorConfig = DetectorConfig(),
                  scenario: str = "ftcekf", params: QuadrotorParams = TABLE4,
-                 m_earth_uT=MAG_FIELD_EARTH_UT) -> None:
+                 m_earth_uT=MAG_FIELD_EARTH_UT, monitor: DetectorConfig | None = None) -> None:
         if scenario not in SCENARIOS:
             raise ConfigError("scenario", f"must be one of {', '.join(SCENARIOS)}; got {scenario!r}")
         if not isinstance(tuning, FilterTuning):
@@ -92,6 +97,7 @@ class FTCEKF:
         self.cekf2 = (CEKF(self.model, MeasurementStack(CEKF2_CHANNELS, r, tuning.gyro_model, m_e),
                            q, tuning.X0, tuning.P0) if scenario == "ftcekf" else None)
         self.detector = GyroFaultDetector(detector)
+        self.monitor = None if monitor is None else GyroFaultDetector(monitor)
         g = self.cekf1.stack.offset["gyro"]
         self._gyro = slice(g, g + 3)
         self._z = np.zeros(12)
@@ -211,21 +217,26 @@ class FTCEKF:
 
         z, valid = self._z, self._valid
         self.skipped = screen_measurements(z_mag, z_gyro, z_gps_pos, z_gps_vel, gps_new, z, valid)
+        all_valid = bool(gps_new) and not any(self.skipped)      # every row of Z_k used
         if f1.healthy:
-            f1.linearize(z, valid)
+            f1.linearize(z, valid, all_valid)
             g = self._gyro
             # detector on CEKF1's innovation and S (eq. (45)), before the update
-            self.detector.step(t_k, z_gyro, f1.nu.tolist()[g], f1.S[g, g].tolist(), f1.h.tolist()[g])
+            nu_g, S_g, h_g = f1.nu.tolist()[g], f1.S[g, g].tolist(), f1.h.tolist()[g]
+            self.detector.step(t_k, z_gyro, nu_g, S_g, h_g)
+            if self.monitor is not None:
+                self.monitor.step(t_k, z_gyro, nu_g, S_g, h_g)      # passive: never switches
             f1.update()
         if f2 is not None and f2.healthy:
-            f2.linearize(z, valid)
+            f2.linearize(z, valid, all_valid)
             f2.update()
         if f2 is not None and self.active_mode == 1 and self.detector.fault_flag:
             self.active_mode = 2                 # hand over to the warm CEKF2
 
     # ------------------------------------------------------------------ state
     def _config_key(self) -> str:
-        return repr((STATE_VERSION, self.tuning, self.detector.config, self.scenario, self.params, self._m_e))
+        return repr((STATE_VERSION, self.tuning, self.detector.config, self.scenario, self.params, self._m_e,
+                     None if self.monitor is None else self.monitor.config))
 
     def get_state(self) -> dict:
         """Complete internal state, strict-JSON serialisable.
@@ -240,6 +251,7 @@ class FTCEKF:
             "cekf1": self.cekf1.get_state(),
             "cekf2": None if self.cekf2 is None else self.cekf2.get_state(),
             "detector": self.detector.get_state(),
+            "monitor": None if self.monitor is None else self.monitor.get_state(),
             "n_steps": self._n_steps,
             "t_base_s": self._t_base_s,
             "dt_s": self._dt_s,
@@ -270,6 +282,8 @@ class FTCEKF:
             if self.cekf2 is not None:
                 self.cekf2.set_state(state["cekf2"])
             self.detector.set_state(state["detector"])
+            if self.monitor is not None:
+                self.monitor.set_state(state["monitor"])
         except (KeyError, TypeError) as exc:
             raise ValueError(f"malformed estimator state: {exc!r}") from exc
         self._n_steps = int(state["n_steps"])

@@ -33,7 +33,11 @@ class EndReason(str, Enum):
 class PlantConfig:
     """Integration and envelope settings of the plant."""
 
-    n_substeps: int = 4               # RK4 sub-steps per communication step
+    # RK4 sub-steps per communication step.  2 (h = 5 ms at Ts = 10 ms): over the
+    # 200 s Table 3 helix the state stays within 8e-9 rad / 5e-9 m of a 32-sub-step
+    # run (4 sub-steps: 5e-10 rad) at half the cost of 4; 1 would make the truth
+    # integrate exactly as the estimator's own prediction (eq. (36)) does.
+    n_substeps: int = 2
     max_speed_m_s: float = 200.0      # envelope: |velocity| per axis [m/s]
     max_rate_rad_s: float = 50.0      # envelope: |Euler rate| per axis [rad/s]
     max_distance_m: float = 1.0e5     # envelope: |position| per axis [m]

@@ -69,7 +69,7 @@ class Quadrotor(ProjectSlave):
         self.real("wind_x", "input", unit="m/s", description="wind (air velocity) x, earth frame")
         self.real("wind_y", "input", unit="m/s", description="wind (air velocity) y, earth frame")
         self.real("wind_z", "input", unit="m/s", description="wind (air velocity) z, earth frame")
-        self.integer("n_substeps", "parameter", start=4, min=1, max=MAX_SUBSTEPS,
+        self.integer("n_substeps", "parameter", start=2, min=1, max=MAX_SUBSTEPS,
                      description=f"RK4 sub-steps per communication step, 1..{MAX_SUBSTEPS}")
         self.core: PlantCore | None = None
 
