@@ -10,6 +10,12 @@
   its slice of the bus and each fmi2SetReal reads from a gathered numpy array,
   so a step costs one get and one set per FMU and type, and no Python work per
   variable.
+* The step loop calls bare ctypes function pointers (no argtypes) with
+  arguments built once as ctypes objects, and checks each status inline; for a
+  pythonfmu FMU the functions come through ctypes.PyDLL, so the GIL is kept
+  across the call instead of being released and re-taken by the FMU's own
+  PyGILState_Ensure (see :meth:`_Instance._raw_functions`).  fmpy still reads
+  the model description, loads the binary and makes every other call.
 * Every FMI status is checked; on Discard/Error/Fatal the run stops at that
   step and the result keeps every row computed so far, with the FMU's name, the
   time and its own log lines in ``end_reason``; so does an exception in the
@@ -113,6 +119,7 @@ class _Instance:
             log = " | ".join(self.last_log) or "no log message"
             raise MasterError(f"{name}: fmi2Instantiate failed ({exc}): {log}") from None
         f = self.fmu._functions
+        # fmpy's function objects (argtypes set: they convert Python arguments)
         self._do_step = f["fmi2DoStep"]
         self._get_real = f["fmi2GetReal"]
         self._set_real = f["fmi2SetReal"]
@@ -122,6 +129,33 @@ class _Instance:
         self._set_bool = f["fmi2SetBoolean"]
         self.c = self.fmu.component
         self.fatal = False
+        self.embeds_python = (Path(unzip_dir) / "resources" / "slavemodule.txt").is_file()
+        self.raw = self._raw_functions()
+        self.c_raw = ctypes.c_void_p(self.c)
+
+    _RAW_NAMES = ("fmi2DoStep", "fmi2GetReal", "fmi2SetReal", "fmi2GetInteger", "fmi2SetInteger",
+                  "fmi2GetBoolean", "fmi2SetBoolean")
+
+    def _raw_functions(self) -> dict:
+        """The fmi2 functions of the step loop as bare ctypes function pointers into
+        the library fmpy loaded (same handle): no argtypes, because the loop passes
+        ready-made ctypes objects (component, value-reference array, count, value
+        pointer), so ctypes converts nothing per call.
+
+        A pythonfmu FMU (``resources/slavemodule.txt``) runs its slave in this very
+        interpreter and takes the GIL with PyGILState_Ensure in every call; through
+        :class:`ctypes.PyDLL` the call keeps the GIL, so PyGILState_Ensure/Release
+        find it held and there is no release and re-take of the GIL around every
+        call.  Any other FMU keeps the :class:`ctypes.CDLL` convention of fmpy
+        (GIL released during the call: its own threads may call back into Python)."""
+        dll = self.fmu.dll
+        lib = (ctypes.PyDLL if self.embeds_python else ctypes.CDLL)(dll._name, handle=dll._handle)
+        raw = {}
+        for fname in self._RAW_NAMES:
+            fn = getattr(lib, fname)
+            fn.restype = ctypes.c_int
+            raw[fname] = fn
+        return raw
 
     def var(self, name: str):
         try:
@@ -293,7 +327,11 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
            "Integer": np.zeros(size["Integer"], dtype=np.int32),
            "Boolean": np.zeros(size["Boolean"], dtype=np.int32)}
     ctype = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.c_int}
-    # Output getters write straight into the bus slice of each instance.
+    # Output getters write straight into the bus slice of each instance.  Every
+    # call's arguments are built here once, as ctypes objects, for the raw
+    # (argtypes-free) function pointers of _Instance.raw: (fn, args, what).
+    get_fn = {"Real": "fmi2GetReal", "Integer": "fmi2GetInteger", "Boolean": "fmi2GetBoolean"}
+    set_fn = {"Real": "fmi2SetReal", "Integer": "fmi2SetInteger", "Boolean": "fmi2SetBoolean"}
     getters = {n: [] for n in order}
     for k in kinds:
         off = 0
@@ -303,12 +341,16 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
                 arr = (ctypes.c_uint * len(vrs))(*vrs)
                 ptr = ctypes.cast(bus[k].ctypes.data + off * ctypes.sizeof(ctype[k]),
                                   ctypes.POINTER(ctype[k]))
-                fn = {"Real": insts[n]._get_real, "Integer": insts[n]._get_int,
-                      "Boolean": insts[n]._get_bool}[k]
-                getters[n].append((fn, arr, len(vrs), ptr, k))
+                getters[n].append((insts[n].raw[get_fn[k]],
+                                   (insts[n].c_raw, arr, ctypes.c_size_t(len(vrs)), ptr),
+                                   f"fmi2Get{k}"))
             off += len(vrs)
-    # Inputs: gather from the bus with one np.take per instance and type.
-    setters = {n: [] for n in order}
+    # Inputs: gather from the source bus (the bus, or its copy at the step start
+    # for Jacobi) with one np.take per instance and type into a preallocated buffer.
+    jacobi = algorithm == "jacobi"
+    src_bus = {k: v.copy() for k, v in bus.items()} if jacobi else bus
+    setters = {n: [] for n in order}        # initialization: always from the live bus
+    step_setters = {n: [] for n in order}   # stepping: from src_bus
     for n in order:
         per_kind = {k: ([], []) for k in kinds}
         for con in system.connections:
@@ -331,9 +373,11 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
                 arr = (ctypes.c_uint * len(vrs))(*vrs)
                 buf = np.zeros(len(vrs), dtype=bus[k].dtype)
                 ptr = ctypes.cast(buf.ctypes.data, ctypes.POINTER(ctype[k]))
-                fn = {"Real": insts[n]._set_real, "Integer": insts[n]._set_int,
-                      "Boolean": insts[n]._set_bool}[k]
-                setters[n].append((fn, arr, len(vrs), ptr, np.asarray(idx, dtype=np.intp), buf, k))
+                args = (insts[n].c_raw, arr, ctypes.c_size_t(len(vrs)), ptr)
+                idx = np.asarray(idx, dtype=np.intp)
+                fn = insts[n].raw[set_fn[k]]
+                setters[n].append((bus[k].take, idx, buf, fn, args, f"fmi2Set{k}"))
+                step_setters[n].append((src_bus[k].take, idx, buf, fn, args, f"fmi2Set{k}"))
 
     n_cols = len(columns)
     data = np.empty((n_steps + 1, n_cols), dtype=np.float64)
@@ -341,23 +385,29 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
     ii = slice(1 + size["Real"], 1 + size["Real"] + size["Integer"])
     bi = slice(1 + size["Real"] + size["Integer"], n_cols)
 
+    # (row slice, bus) of each non-empty kind: one copy each per recorded row
+    rec = [(sl, bus[k]) for sl, k in ((ri, "Real"), (ii, "Integer"), (bi, "Boolean")) if bus[k].size]
+
     def record(row: int, t: float) -> None:
         r = data[row]
         r[0] = t
-        r[ri] = bus["Real"]
-        r[ii] = bus["Integer"]
-        r[bi] = bus["Boolean"]
+        for sl, b in rec:
+            r[sl] = b
 
     def pull(n: str, t: float) -> None:
         inst = insts[n]
-        for fn, arr, cnt, ptr, k in getters[n]:
-            inst.check(fn(inst.c, arr, cnt, ptr), f"fmi2Get{k}", t)
+        for fn, args, what in getters[n]:
+            status = fn(*args)
+            if status > 1:
+                inst.check(status, what, t)
 
-    def push(n: str, t: float, src_bus) -> None:
+    def push(n: str, t: float) -> None:
         inst = insts[n]
-        for fn, arr, cnt, ptr, idx, buf, k in setters[n]:
-            src_bus[k].take(idx, out=buf)
-            inst.check(fn(inst.c, arr, cnt, ptr), f"fmi2Set{k}", t)
+        for take, idx, buf, fn, args, what in setters[n]:
+            take(idx, out=buf)
+            status = fn(*args)
+            if status > 1:
+                inst.check(status, what, t)
 
     # ---------------------------------------------------------- initialization
     rows = 0
@@ -370,7 +420,7 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
                 inst.set_parameter(name, value)
         for n in order:
             inst = insts[n]
-            push(n, t0, bus)
+            push(n, t0)
             n_err = inst.n_errors
             try:
                 inst.fmu.exitInitializationMode()
@@ -389,8 +439,13 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
         return RunResult(columns, data[:0], False, str(exc), t0, logs, units)
 
     # ---------------------------------------------------------- stepping
-    jacobi = algorithm == "jacobi"
-    stepper = [(n, insts[n]) for n in order]
+    # One flat tuple per instance, everything bound once: the loop does no
+    # look-up, builds no argument and calls check() only for a status > ok/warning.
+    plan = [(inst, step_setters[n], inst.raw["fmi2DoStep"], inst.c_raw, getters[n])
+            for n, inst in ((n, insts[n]) for n in order)]
+    copies = [(src_bus[k], bus[k]) for k in kinds] if jacobi else []
+    copyto = np.copyto
+    c_double, h_c = ctypes.c_double, ctypes.c_double(h)
     end_reason = ""
     completed = True
     t = t0
@@ -400,16 +455,24 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
             t = t0 + k * h
             if interrupted():
                 raise KeyboardInterrupt
-            src = {kk: v.copy() for kk, v in bus.items()} if jacobi else bus
-            for n, inst in stepper:
-                push(n, t, src)
+            for dst, cur in copies:
+                copyto(dst, cur)
+            for inst, sets, do_step, c, gets in plan:
+                for take, idx, buf, fn, args, what in sets:
+                    take(idx, out=buf)
+                    status = fn(*args)
+                    if status > 1:
+                        inst.check(status, what, t)
                 n_err = inst.n_errors
-                status = inst._do_step(inst.c, t, h, 1)
+                status = do_step(c, c_double(t), h_c, 1)
                 if status > 1:
                     if status == 2 and inst.n_errors > n_err:
                         status = 3  # pythonfmu cannot return fmi2Error: the FMU logged one
                     inst.check(status, "fmi2DoStep", t)
-                pull(n, t + h)
+                for fn, args, what in gets:
+                    status = fn(*args)
+                    if status > 1:
+                        inst.check(status, what, t + h)
             record(k + 1, t0 + (k + 1) * h)
             rows = k + 2
             if progress is not None:
