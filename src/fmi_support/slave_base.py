@@ -21,11 +21,12 @@ registered variables.  :class:`ProjectSlave` fills those gaps once for all FMUs:
   ``set_real(vrs, values)`` with a Python list of value references at every
   call, and its generic versions look up, type-check and call a getter lambda
   per variable.  Here each distinct tuple of value references is resolved
-  once (type check included) into one ``operator.attrgetter`` for the gets and
-  one ``__dict__.update`` for the sets; a variable that is not a plain
-  attribute declared by this class (nested name, property, replaced
-  getter/setter) keeps pythonfmu's generic path, as does any tuple that fails
-  the type check (so the error and partial effects are pythonfmu's).
+  once (type check included) into one ``operator.itemgetter`` on the
+  instance ``__dict__`` for the gets and one ``__dict__.update`` for the sets;
+  a variable that is not a plain attribute declared by this class (nested
+  name, property, replaced getter/setter) keeps pythonfmu's generic path, as
+  does any tuple that fails the type check (so the error and partial effects
+  are pythonfmu's).
 
 It imports pythonfmu only; the models live in the plain-numpy cores.
 """
@@ -35,7 +36,7 @@ import hashlib
 import json
 import math
 import os
-from operator import attrgetter
+from operator import attrgetter, itemgetter
 from typing import Any, Callable, Optional
 from xml.etree.ElementTree import Element, SubElement
 
@@ -130,6 +131,11 @@ class ProjectSlave(Fmi2Slave):
         # per variable type: tuple of value references -> getter / names to set (False: generic path)
         self._get_cache: dict[type, dict] = {Real: {}, Integer: {}, Boolean: {}, String: {}}
         self._set_cache: dict[type, dict] = {Real: {}, Integer: {}, Boolean: {}, String: {}}
+        # the caches' bound look-ups (called at every FMI get/set: no attribute and type look-up)
+        self._get_real_fn = self._get_cache[Real].get
+        self._get_int_fn = self._get_cache[Integer].get
+        self._get_bool_fn = self._get_cache[Boolean].get
+        self._set_real_names = self._set_cache[Real].get
         # A stable GUID: derived from the FMU's sources (the builder sets the
         # environment variable) or, failing that, from the class name.
         digest = os.environ.get("FTCEKF_FMU_SOURCE_DIGEST_" + type(self).__name__)
@@ -343,14 +349,28 @@ class ProjectSlave(Fmi2Slave):
         if not all(isinstance(v, cls) for v in vars_) or not all(self._is_plain(v) for v in vars_):
             return lambda obj: generic(obj, key)     # pythonfmu's loop: its TypeError, its getters
         names = [v.name for v in vars_]
-        if len(names) == 1:
-            name = names[0]
-            fn = lambda obj: [conv(getattr(obj, name))]  # noqa: E731
-        elif names:
-            get = attrgetter(*names)
-            fn = lambda obj: list(map(conv, get(obj)))  # noqa: E731
-        else:
+        if not all(n in self.__dict__ for n in names):
+            # not (yet) an instance attribute: attribute access (class attribute, __getattr__)
+            if len(names) == 1:
+                name = names[0]
+                fn = lambda obj: [conv(getattr(obj, name))]  # noqa: E731
+            elif names:
+                aget = attrgetter(*names)
+                fn = lambda obj: list(map(conv, aget(obj)))  # noqa: E731
+            else:
+                fn = lambda obj: []  # noqa: E731
+            cache[key] = fn
+            return fn
+        # plain instance attributes (no data descriptor on the class, see _is_plain):
+        # reading __dict__ is what attribute access does, without the class look-up
+        if not names:
             fn = lambda obj: []  # noqa: E731
+        elif len(names) == 1:
+            name = names[0]
+            fn = lambda obj: [conv(obj.__dict__[name])]  # noqa: E731
+        else:
+            iget = itemgetter(*names)
+            fn = lambda obj: list(map(conv, iget(obj.__dict__)))  # noqa: E731
         cache[key] = fn
         return fn
 
@@ -364,19 +384,19 @@ class ProjectSlave(Fmi2Slave):
         return names
 
     def get_real(self, vrs):
-        fn = self._get_cache[Real].get(tuple(vrs))
+        fn = self._get_real_fn(tuple(vrs))
         if fn is None:
             fn = self._build_getter(vrs, Real, float, Fmi2Slave.get_real, self._get_cache[Real])
         return fn(self)
 
     def get_integer(self, vrs):
-        fn = self._get_cache[Integer].get(tuple(vrs))
+        fn = self._get_int_fn(tuple(vrs))
         if fn is None:
             fn = self._build_getter(vrs, Integer, int, Fmi2Slave.get_integer, self._get_cache[Integer])
         return fn(self)
 
     def get_boolean(self, vrs):
-        fn = self._get_cache[Boolean].get(tuple(vrs))
+        fn = self._get_bool_fn(tuple(vrs))
         if fn is None:
             fn = self._build_getter(vrs, Boolean, bool, Fmi2Slave.get_boolean, self._get_cache[Boolean])
         return fn(self)
@@ -388,7 +408,7 @@ class ProjectSlave(Fmi2Slave):
         return fn(self)
 
     def set_real(self, vrs, values):
-        names = self._set_cache[Real].get(tuple(vrs))
+        names = self._set_real_names(tuple(vrs))
         if names is None:
             names = self._build_setter(vrs, Real, self._set_cache[Real])
         if names is False:
