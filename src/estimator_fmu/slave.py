@@ -26,6 +26,8 @@ MAX_WINDOW = 100_000
 #: upper bound on h / step_size_s (filter predictions in one doStep): a bound on the work per call
 MAX_PREDICTIONS_PER_STEP = 10_000
 _TUNING = FilterTuning()
+_HAT_NAMES = tuple(n + "_hat" for n in STATE_NAMES)
+_SIGMA_NAMES = tuple("sigma_" + n for n in STATE_NAMES)
 _DETECTOR = DetectorConfig()
 
 #: FMU variable of each configuration field whose name differs.
@@ -199,10 +201,10 @@ class FTCEKF(ProjectSlave):
 
     def _publish(self) -> None:
         core = self.core
-        for name, v in zip(STATE_NAMES, core.x_hat.tolist()):
-            setattr(self, name + "_hat", v)
-        for name, v in zip(STATE_NAMES, core.sigma.tolist()):
-            setattr(self, "sigma_" + name, v)
+        # the outputs are plain instance attributes: one dict update each, no setattr per name
+        d = self.__dict__
+        d.update(zip(_HAT_NAMES, core.x_hat.tolist()))
+        d.update(zip(_SIGMA_NAMES, core.sigma.tolist()))
         self.fault_flag = bool(core.fault_flag)
         st = core.statistic
         self.detector_statistic = st if math.isfinite(st) else 0.0

@@ -102,8 +102,8 @@ class Quadrotor(ProjectSlave):
         self._publish()
 
     def _publish(self) -> None:
-        for name, v in zip(STATE_NAMES, self.core.state):
-            setattr(self, name, v)
+        # the outputs are plain instance attributes: one dict update, no setattr per name
+        self.__dict__.update(zip(STATE_NAMES, self.core.state))
 
     def on_step(self, t_s: float, h_s: float) -> bool:
         reason = self.core.step((self.u1, self.u2, self.u3, self.u4), h_s,
