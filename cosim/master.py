@@ -345,8 +345,9 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
                                    (insts[n].c_raw, arr, ctypes.c_size_t(len(vrs)), ptr),
                                    f"fmi2Get{k}"))
             off += len(vrs)
-    # Inputs: gather from the source bus (the bus, or its copy at the step start
-    # for Jacobi) with one np.take per instance and type into a preallocated buffer.
+    # Inputs: one set per instance and type, from the source bus (the bus, or its
+    # copy at the step start for Jacobi): straight from it where the inputs are fed
+    # by consecutive bus entries, else gathered by one np.take into a buffer.
     jacobi = algorithm == "jacobi"
     src_bus = {k: v.copy() for k, v in bus.items()} if jacobi else bus
     setters = {n: [] for n in order}        # initialization: always from the live bus
@@ -368,16 +369,29 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
             per_kind[src[0]][0].append(dv.valueReference)
             per_kind[src[0]][1].append(src[1])
         for k in kinds:
-            vrs, idx = per_kind[k]
-            if vrs:
-                arr = (ctypes.c_uint * len(vrs))(*vrs)
+            if not per_kind[k][0]:
+                continue
+            # in bus order; inputs fed by consecutive bus entries (one FMU's outputs in
+            # declaration order, as the plant, sensor and controller inputs here) are set
+            # straight from the bus, without a gather
+            pairs = sorted(zip(per_kind[k][1], per_kind[k][0]))
+            idx = np.array([i for i, _ in pairs], dtype=np.intp)
+            vrs = [vr for _, vr in pairs]
+            arr = (ctypes.c_uint * len(vrs))(*vrs)
+            fn = insts[n].raw[set_fn[k]]
+            what = f"fmi2Set{k}"
+            size_k = ctypes.sizeof(ctype[k])
+            if np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+                for lst, b in ((setters[n], bus[k]), (step_setters[n], src_bus[k])):
+                    ptr = ctypes.cast(b.ctypes.data + int(idx[0]) * size_k, ctypes.POINTER(ctype[k]))
+                    lst.append((None, None, None, fn, (insts[n].c_raw, arr, ctypes.c_size_t(len(vrs)), ptr),
+                                what))
+            else:
                 buf = np.zeros(len(vrs), dtype=bus[k].dtype)
                 ptr = ctypes.cast(buf.ctypes.data, ctypes.POINTER(ctype[k]))
                 args = (insts[n].c_raw, arr, ctypes.c_size_t(len(vrs)), ptr)
-                idx = np.asarray(idx, dtype=np.intp)
-                fn = insts[n].raw[set_fn[k]]
-                setters[n].append((bus[k].take, idx, buf, fn, args, f"fmi2Set{k}"))
-                step_setters[n].append((src_bus[k].take, idx, buf, fn, args, f"fmi2Set{k}"))
+                setters[n].append((bus[k].take, idx, buf, fn, args, what))
+                step_setters[n].append((src_bus[k].take, idx, buf, fn, args, what))
 
     n_cols = len(columns)
     data = np.empty((n_steps + 1, n_cols), dtype=np.float64)
@@ -404,7 +418,8 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
     def push(n: str, t: float) -> None:
         inst = insts[n]
         for take, idx, buf, fn, args, what in setters[n]:
-            take(idx, out=buf)
+            if take is not None:
+                take(idx, out=buf)
             status = fn(*args)
             if status > 1:
                 inst.check(status, what, t)
@@ -459,7 +474,8 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
                 copyto(dst, cur)
             for inst, sets, do_step, c, gets in plan:
                 for take, idx, buf, fn, args, what in sets:
-                    take(idx, out=buf)
+                    if take is not None:
+                        take(idx, out=buf)
                     status = fn(*args)
                     if status > 1:
                         inst.check(status, what, t)
