@@ -166,3 +166,17 @@ def test_property_and_custom_getter_keep_the_generic_path():
     q.vars[_vr(q, "b")].getter = lambda: 42.0
     assert q.get_real([_vr(q, "b")]) == [42.0]
     assert isinstance(q.vars[_vr(q, "b")], Real) and Integer and Boolean and String
+
+
+def test_cached_getter_of_a_variable_not_in_the_instance_dict_uses_attribute_access():
+    class ClassDefault(_Probe):
+        c = 5.0                                    # a plain class attribute, not a descriptor
+
+    s, g = ClassDefault(instance_name="k"), ClassDefault(instance_name="k2")
+    for o in (s, g):
+        del o.__dict__["c"]                        # c now resolves to the class attribute
+    vrs = [_vr(s, "a"), _vr(s, "c")]
+    assert s.get_real(list(vrs)) == Fmi2Slave.get_real(g, list(vrs)) == [1.5, 5.0]
+    assert s.get_real([_vr(s, "c")]) == [5.0]
+    s.set_real([_vr(s, "c")], [6.0])               # an instance attribute again
+    assert s.get_real([_vr(s, "c")]) == [6.0] and s.get_real(list(vrs)) == [1.5, 6.0]
