@@ -239,6 +239,15 @@ class _StepFailure(Exception):
         self.instance, self.status, self.t = instance, status, t
 
 
+class _CallError(Exception):
+    """An FMI call of the step raised: through PyDLL, a Python error that a
+    pythonfmu FMU left set (e.g. an output its C layer could not convert)
+    surfaces at the call instead of at some later, unrelated Python line."""
+
+    def __init__(self, instance, t, exc):
+        super().__init__(f"{instance}: an FMI call raised {type(exc).__name__} at t = {t:.6g} s: {exc}")
+
+
 @dataclass
 class MasterConfig:
     """How to step the system."""
@@ -473,27 +482,33 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
             for dst, cur in copies:
                 copyto(dst, cur)
             for inst, sets, do_step, c, gets in plan:
-                for take, idx, buf, fn, args, what in sets:
-                    if take is not None:
-                        take(idx, out=buf)
-                    status = fn(*args)
+                try:
+                    for take, idx, buf, fn, args, what in sets:
+                        if take is not None:
+                            take(idx, out=buf)
+                        status = fn(*args)
+                        if status > 1:
+                            inst.check(status, what, t)
+                    n_err = inst.n_errors
+                    status = do_step(c, c_double(t), h_c, 1)
                     if status > 1:
-                        inst.check(status, what, t)
-                n_err = inst.n_errors
-                status = do_step(c, c_double(t), h_c, 1)
-                if status > 1:
-                    if status == 2 and inst.n_errors > n_err:
-                        status = 3  # pythonfmu cannot return fmi2Error: the FMU logged one
-                    inst.check(status, "fmi2DoStep", t)
-                for fn, args, what in gets:
-                    status = fn(*args)
-                    if status > 1:
-                        inst.check(status, what, t + h)
+                        if status == 2 and inst.n_errors > n_err:
+                            status = 3  # pythonfmu cannot return fmi2Error: the FMU logged one
+                        inst.check(status, "fmi2DoStep", t)
+                    for fn, args, what in gets:
+                        status = fn(*args)
+                        if status > 1:
+                            inst.check(status, what, t + h)
+                except _StepFailure:
+                    raise
+                except Exception as exc:
+                    inst.fatal = True     # its state is unknown: no further call, not even free
+                    raise _CallError(inst.name, t, exc) from exc
             record(k + 1, t0 + (k + 1) * h)
             rows = k + 2
             if progress is not None:
                 progress(k + 1)
-    except _StepFailure as exc:
+    except (_StepFailure, _CallError) as exc:
         completed = False
         end_reason = str(exc)
     except KeyboardInterrupt:

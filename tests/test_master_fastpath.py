@@ -126,3 +126,27 @@ def test_pythonfmu_fmus_are_called_through_pydll_others_through_cdll(fmu_dir, tm
     finally:
         inst.fmu.terminate()
         inst.fmu.freeInstance()
+
+
+def test_an_exception_from_an_fmi_call_ends_the_run_naming_the_fmu(fmu_dir, monkeypatch):
+    """A Python error a pythonfmu FMU leaves set is raised by the PyDLL call: the
+    run ends there with the rows so far and the FMU's name, like a bad status."""
+    original = _Instance._raw_functions
+
+    def raw_with_failing_get(self):
+        raw = original(self)
+        if self.name == "Sensors":
+            real_get, calls = raw["fmi2GetReal"], [0]
+
+            def get(*args):
+                calls[0] += 1
+                if calls[0] == 6:          # 1 at initialization, then one per step
+                    raise TypeError("must be real number, not str")
+                return real_get(*args)
+            raw["fmi2GetReal"] = get
+        return raw
+    monkeypatch.setattr(_Instance, "_raw_functions", raw_with_failing_get)
+    res = run_system(load_system(), fmu_dir, MasterConfig(1.0))
+    assert not res.completed
+    assert res.end_reason == "Sensors: an FMI call raised TypeError at t = 0.04 s: must be real number, not str"
+    assert res.data.shape[0] == 5                 # t = 0 .. 0.04: every completed step kept
