@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import sys
 from dataclasses import fields
+from operator import attrgetter
 
 from fmi_support.slave_base import UNIT_BASES, ProjectSlave, SlaveError
 from plant_fmu.slave import check_declared, variable_message
@@ -23,6 +24,8 @@ from controller_fmu.reference import TABLE3_HELIX, TRAJECTORY_CHOICES, make_refe
 from controller_fmu.smc import HoldReason, SMCConfig, SMCController
 
 _DEFAULT_CONFIG = SMCConfig()
+#: the state feedback inputs, in STATE_NAMES order, in one call
+_GET_STATE = attrgetter(*STATE_NAMES)
 
 
 def _unit(u: str):
@@ -178,7 +181,7 @@ class SMC(ProjectSlave):
         return SMCController(gains, params, ref, cfg)
 
     def _feedback(self) -> list:
-        return [float(getattr(self, n)) for n in STATE_NAMES]
+        return list(map(float, _GET_STATE(self)))
 
     def _compute(self, t_s: float) -> None:
         u, reason = self.core.step_tuple(self._feedback(), t_s)
