@@ -481,6 +481,7 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
                 raise KeyboardInterrupt
             for dst, cur in copies:
                 copyto(dst, cur)
+            t_c = c_double(t)
             for inst, sets, do_step, c, gets in plan:
                 try:
                     for take, idx, buf, fn, args, what in sets:
@@ -490,7 +491,7 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
                         if status > 1:
                             inst.check(status, what, t)
                     n_err = inst.n_errors
-                    status = do_step(c, c_double(t), h_c, 1)
+                    status = do_step(c, t_c, h_c, 1)
                     if status > 1:
                         if status == 2 and inst.n_errors > n_err:
                             status = 3  # pythonfmu cannot return fmi2Error: the FMU logged one
