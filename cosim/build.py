@@ -140,6 +140,10 @@ def build_fmu(name: str, out_dir: Path) -> Path:
                 sys.path.remove(str(stage))
         final = fmu_path(name, out_dir)
         os.replace(dest, final)  # atomic: never a half-written FMU in place
+        try:
+            (out_dir / f"{name}.fmu.tmp").rmdir()   # pythonfmu's (now empty) destination folder
+        except OSError:
+            pass
     return final
 
 

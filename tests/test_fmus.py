@@ -43,6 +43,7 @@ def test_fmu_bundles_project_modules_under_unique_names(fmu_dir, name):
 def test_guid_stable_for_unchanged_sources(tmp_path, fmu_dir):
     p = build_fmu("Quadrotor", tmp_path)
     assert read_model_description(str(p)).guid == read_model_description(str(fmu_dir / "Quadrotor.fmu")).guid
+    assert [f.name for f in tmp_path.iterdir()] == ["Quadrotor.fmu"]      # no build folder left over
 
 
 def test_truth_feedback_helix_through_fmus_tracks(fmu_dir):
