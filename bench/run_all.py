@@ -10,7 +10,7 @@ Prints, with the median (and min/max) of ``--repeat`` interleaved repetitions
    stepped in-process (cosim.inprocess: the same slave classes without FMI) and
    on the bare cores (cosim.coreloop), and the FMI overhead = FMU run / in-process
    run (median of the per-repetition ratios); as a variant, the FMU run with the
-   plant at 2 RK4 sub-steps instead of 4;
+   plant at 4 RK4 sub-steps (the former default) instead of 2;
 2. one estimator step on recorded flight data: FTCEKF.step (CEKF1 + CEKF2 +
    detector), one CEKF predict + update, and filterpy's ExtendedKalmanFilter
    doing the same predict/update on the same model (subclassed for the RK4
@@ -175,8 +175,8 @@ def run_cekf(rows, record: bool = True) -> np.ndarray | None:
     xs = np.empty((len(rows), 12)) if record else None
     for i, (m, g, p, v, new, u) in enumerate(rows):
         f.predict(u, TS)
-        screen_measurements(m, g, p, v, new, z, valid)
-        f.linearize(z, valid)
+        skipped = screen_measurements(m, g, p, v, new, z, valid)
+        f.linearize(z, valid, bool(new) and not any(skipped))      # as FTCEKF.step
         f.update()
         if record:
             xs[i] = f.x
@@ -241,7 +241,7 @@ def main(argv=None) -> int:
 
     # ---- 1. system runs, interleaved
     from cosim.build import build_all
-    sysr = {"fmu": [], "inprocess": [], "coreloop": [], "fmu_2sub": []}
+    sysr = {"fmu": [], "inprocess": [], "coreloop": [], "fmu_4sub": []}
     with tempfile.TemporaryDirectory() as d:
         build_all(Path(d))
         fmu_run(d, min(stop, 1.0))          # load scipy & friends once before timing
@@ -249,7 +249,7 @@ def main(argv=None) -> int:
             sysr["fmu"].append(fmu_run(d, stop))
             sysr["inprocess"].append(inprocess_run(stop))
             sysr["coreloop"].append(coreloop_run(stop))
-            sysr["fmu_2sub"].append(fmu_run(d, stop, {"Quadrotor": {"n_substeps": 2}}))
+            sysr["fmu_4sub"].append(fmu_run(d, stop, {"Quadrotor": {"n_substeps": 4}}))
         # ---- 3. memory of one run in a fresh process
         child = subprocess.run([sys.executable, __file__, "--child-peak-rss", d, repr(stop)],
                                capture_output=True, text=True, check=True)
@@ -273,7 +273,7 @@ def main(argv=None) -> int:
     print(f"== 1. paper-s2, {stop:g} s flight, 0.01 s step, 4 components; median of {R} interleaved runs"
           f" (wall [min-max]; process CPU time: what the run costs when the machine is shared)")
     for k, label in (("fmu", "four FMUs via fmpy master"), ("inprocess", "same slaves in-process"),
-                     ("coreloop", "bare cores (coreloop)"), ("fmu_2sub", "FMUs, plant n_substeps=2")):
+                     ("coreloop", "bare cores (coreloop)"), ("fmu_4sub", "FMUs, plant n_substeps=4")):
         print(f"  {label:26s}: {med[k]:7.3f} s wall [{rng[k][0]:.3f}-{rng[k][1]:.3f}]"
               f"  real-time factor {stop / med[k]:6.1f}x   cpu {medc[k]:6.3f} s ({stop / medc[k]:6.1f}x)")
     print(f"  FMI overhead (FMU / in-process): wall {statistics.median(ratios):.3f}"
