@@ -396,7 +396,10 @@ def test_sigint_mid_run_writes_partial_results_and_exits_1(tmp_path, fmu_dir):
     proc, err, th = _start_run(out, fmu_dir, env)
     _wait_for_progress(proc, err, 1000)
     proc.send_signal(signal.SIGINT)
-    stdout, _ = proc.communicate(timeout=300)
+    # stderr belongs to the reader thread: read only stdout here (communicate() would read
+    # stderr too, racing the thread and possibly closing the pipe under it)
+    stdout = proc.stdout.read()
+    proc.wait(timeout=300)
     th.join(timeout=10)
     assert proc.returncode == 1, (stdout, "".join(err))
     s = json.loads((out / "summary.json").read_text())
