@@ -60,6 +60,14 @@ non-finite reading on any axis fails the test too.  Tests start after
 fault is declared after ``persistence`` consecutive failing tests and then
 latches.
 
+Defaults (chosen on campaigns, docs/campaigns.md): pfa 1e-8 on both tails
+(no false alarm in 1000 nominal 200 s helix flights; 1e-6 gave 4) and
+stuck_count 3 with persistence 3 (a zero or stuck gyro declared 0.04 / 0.03 s
+after the onset).  The simulated gyro is not quantized, so a healthy one never
+repeats a value; a real gyro whose noise spans a few LSB does, and
+``stuck_count`` must then be chosen against its quantization (or 0, leaving the
+chi-square tails, which detect a dead gyro in flight within ~0.3 s).
+
 Detectability (PAPER-NOTES): in a steady hover the true rates are 0, so a
 zero-output gyro has exactly the mean of a healthy one and a mean (upper-tail)
 test cannot see it (tested); only the vanished noise (lower tail, when R2 is
