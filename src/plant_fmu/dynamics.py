@@ -10,10 +10,11 @@ Input U = [u1, u2, u3, u4]        (N, N, N, N.m), see params.py.
 
 The hot paths work on Python floats (a 12-state model is far too small for
 numpy's per-call overhead to pay off); arrays are built once per call.
-:meth:`QuadrotorModel.rk4_tuple` is the RK4 loop written out on local floats
-(no tuple per stage): it performs exactly the operations of :meth:`_rates`
-composed with the textbook RK4 formulas, in the same order, so its results
-are bit-identical to that reference form (a test checks it).
+Eqs. (1), (2), (4) are written once, in :func:`_accelerations`; :meth:`_rates`
+(f) and :meth:`QuadrotorModel.rk4_tuple` (the plant's and the estimator's
+integrator) both call it.  rk4_tuple keeps the stages on local floats (no state
+tuple per stage), which is exactly the textbook RK4 on :meth:`_rates` in the
+same order: its results are bit-identical to that reference form (a test checks it).
 """
 from __future__ import annotations
 
@@ -34,6 +35,28 @@ JAC_COLS = (3, 4, 5, 3, 4, 5, 3, 4, 5, 0, 1, 2, 0, 1, 2, 0, 1)
 #: (row, column) of the constant non-zero entries (:meth:`QuadrotorModel.jacobian_constants`).
 JAC_CONST_ROWS = (0, 1, 2, 6, 7, 8, 9, 10, 11)
 JAC_CONST_COLS = (3, 4, 5, 9, 10, 11, 9, 10, 11)
+
+
+def _accelerations(phi, theta, psi, p, q, r, vx, vy, vz, k):
+    """Second-order part of f(X, U): (p_dot, q_dot, r_dot, vx_dot, vy_dot, vz_dot).
+
+    The one place eqs. (1), (2) and (4) are written; ``k`` holds what is constant
+    over an integration step (see :meth:`QuadrotorModel._step_constants`): the
+    a_i, a3 Omega_bar, a6 Omega_bar, b1 u2, b2 u3, b3 u4, u1 / m, g and the wind.
+    The first-order part is eta_dot = (p, q, r), q_dot = xi.
+    """
+    a1, a2, a4, a5, a7, a8, a9, a10, a11, c3, c6, d1, d2, d3, fu, g, wx, wy, wz = k
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return (
+        a1 * r * q + a2 * p * p + c3 * q + d1,                   # eq. (1), roll
+        a4 * r * p + a5 * q * q + c6 * p + d2,                   # eq. (1), pitch
+        a7 * p * q + a8 * r * r + d3,                            # eq. (1), yaw
+        a9 * (vx - wx) + (cf * st * cp + sf * sp) * fu,          # eqs. (2), (4): x (drag on air-relative velocity)
+        a10 * (vy - wy) + (cf * st * sp - sf * cp) * fu,         # y
+        a11 * (vz - wz) + cf * ct * fu - g,                      # z up
+    )
 
 
 def wrap_angle(a: float) -> float:
@@ -129,27 +152,18 @@ class QuadrotorModel:
         return ob
 
     # -------------------------------------------------------------- dynamics
+    def _step_constants(self, u1, u2, u3, u4, ob, wx, wy, wz) -> tuple:
+        """What :func:`_accelerations` takes as constant under a held input U and wind."""
+        a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, b1, b2, b3 = self._c
+        return (a1, a2, a4, a5, a7, a8, a9, a10, a11, a3 * ob, a6 * ob, b1 * u2, b2 * u3, b3 * u4,
+                u1 * self._inv_m, self._g, wx, wy, wz)
+
     def _rates(self, s, u1, u2, u3, u4, ob, wx, wy, wz):
         """Derivative of the state tuple ``s`` as a tuple (no allocation of arrays)."""
-        a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, b1, b2, b3 = self._c
         phi, theta, psi, p, q, r, x, y, z, vx, vy, vz = s
-        cf, sf = math.cos(phi), math.sin(phi)
-        ct, st = math.cos(theta), math.sin(theta)
-        cp, sp = math.cos(psi), math.sin(psi)
-        # eq. (4)
-        ux = cf * st * cp + sf * sp
-        uy = cf * st * sp - sf * cp
-        f = u1 * self._inv_m
-        return (
-            p, q, r,
-            a1 * r * q + a2 * p * p + a3 * ob * q + b1 * u2,   # eq. (1), roll
-            a4 * r * p + a5 * q * q + a6 * ob * p + b2 * u3,   # eq. (1), pitch
-            a7 * p * q + a8 * r * r + b3 * u4,                  # eq. (1), yaw
-            vx, vy, vz,
-            a9 * (vx - wx) + ux * f,                           # eq. (2), x (drag on air-relative velocity)
-            a10 * (vy - wy) + uy * f,                          # eq. (2), y
-            a11 * (vz - wz) + cf * ct * f - self._g,           # eq. (2), z up
-        )
+        pd, qd, rd, ax, ay, az = _accelerations(phi, theta, psi, p, q, r, vx, vy, vz,
+                                                self._step_constants(u1, u2, u3, u4, ob, wx, wy, wz))
+        return (p, q, r, pd, qd, rd, vx, vy, vz, ax, ay, az)
 
     def f(self, x: np.ndarray, u: np.ndarray, wind_m_s=(0.0, 0.0, 0.0)) -> np.ndarray:
         """dX/dt, shape (12,), for state ``x`` (12,) and input ``u`` (4,).
@@ -225,84 +239,36 @@ class QuadrotorModel:
                   wind_m_s=(0.0, 0.0, 0.0)) -> tuple:
         """:meth:`rk4` on a tuple state (the plant's and the filter's hot loop).
 
-        The classical RK4 step k1..k4 = f(.) of eqs. (1)-(2), (4), written out
-        on local floats; bit-identical to :meth:`rk4_reference`.
+        The classical RK4 step k1..k4 = f(.) of eqs. (1)-(2), (4) on local floats:
+        the first-order part of f (eta_dot = omega, q_dot = xi) inline, the second-order
+        part from :func:`_accelerations` (the same function :meth:`_rates` uses), the
+        stage constants computed once per call; bit-identical to :meth:`rk4_reference`.
         """
         u1, u2, u3, u4 = u
-        ob = self.omega_bar(u1, u2, u3, u4)
-        wx, wy, wz = wind_m_s
-        a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, b1, b2, b3 = self._c
-        g = self._g
-        fu = u1 * self._inv_m
-        c3, c6 = a3 * ob, a6 * ob           # a3 Omega_bar, a6 Omega_bar of eq. (1)
-        d1, d2, d3 = b1 * u2, b2 * u3, b3 * u4
-        cos, sin = math.cos, math.sin
+        k = self._step_constants(u1, u2, u3, u4, self.omega_bar(u1, u2, u3, u4), *wind_m_s)
+        acc = _accelerations
         h = dt_s / n_sub
         h2 = 0.5 * h
         h6 = h / 6.0
         f0, t0, s0, p0, q0, r0, x0, y0, z0, vx0, vy0, vz0 = s
         for _ in range(n_sub):
-            # ---- k1 = f(X)
-            cf = cos(f0)
-            sf = sin(f0)
-            ct = cos(t0)
-            st = sin(t0)
-            cp = cos(s0)
-            sp = sin(s0)
-            pd1 = a1 * r0 * q0 + a2 * p0 * p0 + c3 * q0 + d1     # eq. (1), roll
-            qd1 = a4 * r0 * p0 + a5 * q0 * q0 + c6 * p0 + d2     # eq. (1), pitch
-            rd1 = a7 * p0 * q0 + a8 * r0 * r0 + d3               # eq. (1), yaw
-            ax1 = a9 * (vx0 - wx) + (cf * st * cp + sf * sp) * fu    # eqs. (2), (4): x
-            ay1 = a10 * (vy0 - wy) + (cf * st * sp - sf * cp) * fu   # y
-            az1 = a11 * (vz0 - wz) + cf * ct * fu - g                # z up
-            # ---- k2 = f(X + h/2 k1)
-            f1, t1, s1 = f0 + h2 * p0, t0 + h2 * q0, s0 + h2 * r0
+            # k1 = f(X); the first-order part of f is (p, q, r) and the velocities
+            pd1, qd1, rd1, ax1, ay1, az1 = acc(f0, t0, s0, p0, q0, r0, vx0, vy0, vz0, k)
+            # k2 = f(X + h/2 k1)
             p1, q1, r1 = p0 + h2 * pd1, q0 + h2 * qd1, r0 + h2 * rd1
             vx1, vy1, vz1 = vx0 + h2 * ax1, vy0 + h2 * ay1, vz0 + h2 * az1
-            cf = cos(f1)
-            sf = sin(f1)
-            ct = cos(t1)
-            st = sin(t1)
-            cp = cos(s1)
-            sp = sin(s1)
-            pd2 = a1 * r1 * q1 + a2 * p1 * p1 + c3 * q1 + d1
-            qd2 = a4 * r1 * p1 + a5 * q1 * q1 + c6 * p1 + d2
-            rd2 = a7 * p1 * q1 + a8 * r1 * r1 + d3
-            ax2 = a9 * (vx1 - wx) + (cf * st * cp + sf * sp) * fu
-            ay2 = a10 * (vy1 - wy) + (cf * st * sp - sf * cp) * fu
-            az2 = a11 * (vz1 - wz) + cf * ct * fu - g
-            # ---- k3 = f(X + h/2 k2)
-            f2, t2, s2 = f0 + h2 * p1, t0 + h2 * q1, s0 + h2 * r1
+            pd2, qd2, rd2, ax2, ay2, az2 = acc(f0 + h2 * p0, t0 + h2 * q0, s0 + h2 * r0,
+                                               p1, q1, r1, vx1, vy1, vz1, k)
+            # k3 = f(X + h/2 k2)
             p2, q2, r2 = p0 + h2 * pd2, q0 + h2 * qd2, r0 + h2 * rd2
             vx2, vy2, vz2 = vx0 + h2 * ax2, vy0 + h2 * ay2, vz0 + h2 * az2
-            cf = cos(f2)
-            sf = sin(f2)
-            ct = cos(t2)
-            st = sin(t2)
-            cp = cos(s2)
-            sp = sin(s2)
-            pd3 = a1 * r2 * q2 + a2 * p2 * p2 + c3 * q2 + d1
-            qd3 = a4 * r2 * p2 + a5 * q2 * q2 + c6 * p2 + d2
-            rd3 = a7 * p2 * q2 + a8 * r2 * r2 + d3
-            ax3 = a9 * (vx2 - wx) + (cf * st * cp + sf * sp) * fu
-            ay3 = a10 * (vy2 - wy) + (cf * st * sp - sf * cp) * fu
-            az3 = a11 * (vz2 - wz) + cf * ct * fu - g
-            # ---- k4 = f(X + h k3)
-            f3, t3, s3 = f0 + h * p2, t0 + h * q2, s0 + h * r2
+            pd3, qd3, rd3, ax3, ay3, az3 = acc(f0 + h2 * p1, t0 + h2 * q1, s0 + h2 * r1,
+                                               p2, q2, r2, vx2, vy2, vz2, k)
+            # k4 = f(X + h k3)
             p3, q3, r3 = p0 + h * pd3, q0 + h * qd3, r0 + h * rd3
             vx3, vy3, vz3 = vx0 + h * ax3, vy0 + h * ay3, vz0 + h * az3
-            cf = cos(f3)
-            sf = sin(f3)
-            ct = cos(t3)
-            st = sin(t3)
-            cp = cos(s3)
-            sp = sin(s3)
-            pd4 = a1 * r3 * q3 + a2 * p3 * p3 + c3 * q3 + d1
-            qd4 = a4 * r3 * p3 + a5 * q3 * q3 + c6 * p3 + d2
-            rd4 = a7 * p3 * q3 + a8 * r3 * r3 + d3
-            ax4 = a9 * (vx3 - wx) + (cf * st * cp + sf * sp) * fu
-            ay4 = a10 * (vy3 - wy) + (cf * st * sp - sf * cp) * fu
-            az4 = a11 * (vz3 - wz) + cf * ct * fu - g
+            pd4, qd4, rd4, ax4, ay4, az4 = acc(f0 + h * p2, t0 + h * q2, s0 + h * r2,
+                                               p3, q3, r3, vx3, vy3, vz3, k)
             # ---- X + h/6 (k1 + 2 k2 + 2 k3 + k4); the position rates are the velocities
             f0 = f0 + h6 * (p0 + 2.0 * p1 + 2.0 * p2 + p3)
             t0 = t0 + h6 * (q0 + 2.0 * q1 + 2.0 * q2 + q3)
