@@ -16,6 +16,7 @@ from typing import Callable
 
 import numpy as np
 
+from cosim.plotting import pyplot, save as save_figure
 from cosim.results import WINDOWS, Table, read_csv, summarize, wrap, write_json
 
 #: The paper's scenarios, in the order they are run and reported.
@@ -107,15 +108,6 @@ def _runs(out_dir: Path) -> dict:
 
 
 # ------------------------------------------------------------------ figures
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    plt.rcParams.update({"figure.dpi": 110, "axes.grid": True, "grid.alpha": 0.3,
-                         "legend.fontsize": 9, "axes.titlesize": 11})
-    return plt
-
-
 def _fault_line(ax, fault_t, det_t=None):
     if fault_t is not None:
         ax.axvline(fault_t, color="tab:red", ls="--", lw=1, label=f"gyro failure ({fault_t:g} s)")
@@ -138,9 +130,7 @@ def _angle_fig(plt, tab, summary, var, title, path):
     if not summary.get("completed", True):
         ax.set_title(title + f"\n(flight ended at {summary.get('end_time_s'):.2f} s: divergence)", fontsize=10)
     ax.legend(loc="upper right", ncol=2)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _error_fig(plt, tab, summary, title, path):
@@ -166,9 +156,7 @@ def _error_fig(plt, tab, summary, title, path):
     b.set_title(f"zoom: t >= 3 s, +-{lim:.1f} deg")
     b.set_xlabel("time [s]")
     a.legend(loc="lower right", ncol=3, fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _detector_fig(plt, tab, summary, path):
@@ -199,9 +187,7 @@ def _detector_fig(plt, tab, summary, path):
     if td is not None:
         for ax in (a, b):
             ax.set_xlim(max(0.0, td - 10.0), min(float(t[-1]), td + 10.0))
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _rates_fig(plt, tab, summary, path):
@@ -216,9 +202,7 @@ def _rates_fig(plt, tab, summary, path):
         ax.set_title(f"{lab} {var.replace('_dot', '')} rate")
     axes[0].legend(loc="upper right", ncol=2, fontsize=8)
     axes[-1].set_xlabel("time [s]")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _trajectory_fig(plt, tab, summary, path):
@@ -238,9 +222,7 @@ def _trajectory_fig(plt, tab, summary, path):
     ax.set_zlabel("z [m]")
     ax.set_title("3-D trajectory (FTCEKF)")
     ax.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _divergence_fig(plt, runs, path):
@@ -262,13 +244,11 @@ def _divergence_fig(plt, runs, path):
     axes[0].legend(loc="upper left", fontsize=8)
     axes[0].set_title("Attitude estimation error with a gyro-trusting filter (gyro 0.03 rad/s, R2 = 9e-4)")
     axes[-1].set_xlabel("time [s]")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def draw_figures(out_dir: Path, runs: dict) -> list[Path]:
-    plt = _plt()
+    plt = pyplot()
     fig_dir = out_dir / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     made = []

@@ -40,6 +40,18 @@ class ScenarioError(ValueError):
     """A scenario name, file or value is invalid (exit code 2)."""
 
 
+def read_toml(path, what: str, error: type[Exception]) -> dict:
+    """Parse the TOML file ``path``; a missing or malformed file raises ``error``
+    with a message starting ``"<what> <path>: "``."""
+    p = Path(path)
+    if not p.exists():
+        raise error(f"{what} {path}: no such file")
+    try:
+        return tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{what} {path}: malformed TOML: {exc}") from None
+
+
 @dataclass(frozen=True)
 class FaultConfig:
     sensor: str = "gyro"
@@ -222,12 +234,7 @@ def load_scenario(spec: str, overrides: dict | None = None) -> Scenario:
         scn = BUILTIN[spec]
     elif spec.endswith(".toml") or Path(spec).exists():
         p = Path(spec)
-        if not p.exists():
-            raise ScenarioError(f"scenario file {spec}: no such file")
-        try:
-            raw = tomllib.loads(p.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"scenario file {spec}: malformed TOML: {exc}") from None
+        raw = read_toml(spec, "scenario file", ScenarioError)
         base_name = raw.get("base", "paper-s2")
         if base_name not in BUILTIN:
             raise ScenarioError(f"scenario file {spec}: base = {base_name!r} is not a built-in scenario "
@@ -252,12 +259,7 @@ def apply_tuned(scn: Scenario, path: str | Path) -> Scenario:
     """Merge a tuned-parameter file (``[parameters.<Instance>]`` tables, as written
     by ``ftcekf tune``) into a scenario."""
     p = Path(path)
-    if not p.exists():
-        raise ScenarioError(f"tuned file {p}: no such file")
-    try:
-        raw = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"tuned file {p}: malformed TOML: {exc}") from None
+    raw = read_toml(p, "tuned file", ScenarioError)
     extra = set(raw) - {"parameters", "meta"}
     if extra:
         raise ScenarioError(f"tuned file {p}: unknown top-level keys {sorted(extra)}; "

@@ -18,6 +18,7 @@ from cosim.archive import atomic_write_bytes
 from cosim.campaign import stats as S
 from cosim.campaign.runner import (ESTIMATORS, NIS_PFA_GRID, PAPER_MU_GRID, WINDOWS, RunStore, _jsonable,
                                    load_columns, rebuild_table)
+from cosim.plotting import pyplot, save as save_figure
 
 EST_LABEL = {"ftcekf": "FTCEKF", "cekf1": "CEKF1", "cekf2": "CEKF2"}
 
@@ -28,19 +29,12 @@ def _f(v, fmt="{:.3f}", none="-") -> str:
     return fmt.format(v)
 
 
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
-
-
 def _fig_delays(cols, summary, path: Path) -> bool:
     cells = [(c["label"], idx) for (lab, idx), c in zip(S.groups(cols), summary["cells"])
              if c["detection"]["detected"] > 0]
     if not cells:
         return False
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     allv = np.concatenate([cols["detection_delay_s"][idx] for _, idx in cells])
     allv = allv[np.isfinite(allv)]
@@ -55,9 +49,7 @@ def _fig_delays(cols, summary, path: Path) -> bool:
     ax.set_ylabel("runs")
     ax.set_title("Detection delay distribution")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
     return True
 
 
@@ -65,7 +57,7 @@ def _fig_rmse(summary, path: Path) -> bool:
     cells = summary["cells"]
     if not cells:
         return False
-    plt = _plt()
+    plt = pyplot()
     n = len(cells)
     ncol = min(3, n)
     nrow = math.ceil(n / ncol)
@@ -90,9 +82,7 @@ def _fig_rmse(summary, path: Path) -> bool:
     for k in range(n, nrow * ncol):
         axes[k // ncol][k % ncol].axis("off")
     fig.suptitle("Attitude RMSE per window: mean (bars), 95th percentile (ticks)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
     return True
 
 
@@ -101,7 +91,7 @@ def _fig_roc(summary, path: Path) -> bool:
               if r["points"] and r["points"][0]["gyro_fault_runs"] > 0]
     if not curves:
         return False
-    plt = _plt()
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
     for label, mode, r in curves:
         pts = r["points"]
@@ -126,9 +116,7 @@ def _fig_roc(summary, path: Path) -> bool:
     a2.set_ylabel("median detection delay [s]")
     a2.set_title("Delay of the statistic test alone")
     a2.legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
     return True
 
 
@@ -139,7 +127,7 @@ def _fig_stat(cols, path: Path) -> bool:
     if not sel.size:
         return False
     from scipy.stats import chi2
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.8))
     hi = cols["stat_max_pre"][sel]
     lo = cols["stat_min_pre"][sel]
@@ -153,9 +141,7 @@ def _fig_stat(cols, path: Path) -> bool:
     ax.set_ylabel("runs")
     ax.set_title("NIS detector statistic, armed pre-fault extremes per run")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
     return True
 
 

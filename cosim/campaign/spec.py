@@ -49,7 +49,6 @@ import hashlib
 import itertools
 import json
 import math
-import sys
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Optional
@@ -62,12 +61,6 @@ from estimator_fmu.config import (DETECTOR_MODES, GYRO_MODELS, PAPER_W_SOURCES, 
 from plant_fmu.params import TABLE4
 from sensors_fmu.faults import AXES, FAULT_MODES, SENSORS, FaultSpec
 from sensors_fmu.models import NOISE_PROFILES
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
 
 class SpecError(ValueError):
     """A campaign specification is invalid (exit code 2); the message names the key."""
@@ -609,14 +602,9 @@ def parse_spec(raw: dict, where: str = "campaign spec") -> CampaignSpec:
 
 def load_spec(path) -> CampaignSpec:
     """Read and validate a campaign TOML file."""
+    from cosim.scenarios import read_toml
     p = Path(path)
-    if not p.exists():
-        raise SpecError(f"campaign spec {p}: no such file")
-    try:
-        raw = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(f"campaign spec {p}: malformed TOML: {exc}") from None
-    return parse_spec(raw, f"campaign spec {p.name}")
+    return parse_spec(read_toml(p, "campaign spec", SpecError), f"campaign spec {p.name}")
 
 
 def spec_from_source(raw: dict) -> CampaignSpec:
