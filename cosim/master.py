@@ -118,15 +118,6 @@ class _Instance:
         except Exception as exc:
             log = " | ".join(self.last_log) or "no log message"
             raise MasterError(f"{name}: fmi2Instantiate failed ({exc}): {log}") from None
-        f = self.fmu._functions
-        # fmpy's function objects (argtypes set: they convert Python arguments)
-        self._do_step = f["fmi2DoStep"]
-        self._get_real = f["fmi2GetReal"]
-        self._set_real = f["fmi2SetReal"]
-        self._get_int = f["fmi2GetInteger"]
-        self._set_int = f["fmi2SetInteger"]
-        self._get_bool = f["fmi2GetBoolean"]
-        self._set_bool = f["fmi2SetBoolean"]
         self.c = self.fmu.component
         self.fatal = False
         self.embeds_python = (Path(unzip_dir) / "resources" / "slavemodule.txt").is_file()
@@ -417,16 +408,16 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
         for sl, b in rec:
             r[sl] = b
 
-    def pull(n: str, t: float) -> None:
-        inst = insts[n]
-        for fn, args, what in getters[n]:
+    def pull(inst, gets, t: float) -> None:
+        """Outputs of ``inst`` into the bus (``gets``: its getters)."""
+        for fn, args, what in gets:
             status = fn(*args)
             if status > 1:
                 inst.check(status, what, t)
 
-    def push(n: str, t: float) -> None:
-        inst = insts[n]
-        for take, idx, buf, fn, args, what in setters[n]:
+    def push(inst, sets, t: float) -> None:
+        """Inputs of ``inst`` from a bus (``sets``: its setters on that bus)."""
+        for take, idx, buf, fn, args, what in sets:
             if take is not None:
                 take(idx, out=buf)
             status = fn(*args)
@@ -444,7 +435,7 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
                 inst.set_parameter(name, value)
         for n in order:
             inst = insts[n]
-            push(n, t0)
+            push(inst, setters[n], t0)
             n_err = inst.n_errors
             try:
                 inst.fmu.exitInitializationMode()
@@ -456,7 +447,7 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
                 errs = [ln.split(": ", 1)[1] for ln in inst.last_log if ln.startswith(("[error]", "[fatal]"))]
                 log = " | ".join(e.removeprefix(f"{n}: ") for e in errs[-2:]) or "no log message"
                 raise BadParameter(f"{n}: initialization failed: {log}") from None
-            pull(n, t0)
+            pull(inst, getters[n], t0)
         record(0, t0)
         rows = 1
     except _StepFailure as exc:
@@ -464,7 +455,8 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
 
     # ---------------------------------------------------------- stepping
     # One flat tuple per instance, everything bound once: the loop does no
-    # look-up, builds no argument and calls check() only for a status > ok/warning.
+    # look-up, builds no argument and calls check() only for a status > ok/warning
+    # (push/pull are the same helpers as at initialization, on the stepping setters).
     plan = [(inst, step_setters[n], inst.raw["fmi2DoStep"], inst.c_raw, getters[n])
             for n, inst in ((n, insts[n]) for n in order)]
     copies = [(src_bus[k], bus[k]) for k in kinds] if jacobi else []
@@ -484,22 +476,14 @@ def _run(system, insts, order, parameters, t0, h, n_steps, algorithm, progress, 
             t_c = c_double(t)
             for inst, sets, do_step, c, gets in plan:
                 try:
-                    for take, idx, buf, fn, args, what in sets:
-                        if take is not None:
-                            take(idx, out=buf)
-                        status = fn(*args)
-                        if status > 1:
-                            inst.check(status, what, t)
+                    push(inst, sets, t)
                     n_err = inst.n_errors
                     status = do_step(c, t_c, h_c, 1)
                     if status > 1:
                         if status == 2 and inst.n_errors > n_err:
                             status = 3  # pythonfmu cannot return fmi2Error: the FMU logged one
                         inst.check(status, "fmi2DoStep", t)
-                    for fn, args, what in gets:
-                        status = fn(*args)
-                        if status > 1:
-                            inst.check(status, what, t + h)
+                    pull(inst, gets, t + h)
                 except _StepFailure:
                     raise
                 except Exception as exc:

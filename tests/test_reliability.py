@@ -14,6 +14,7 @@
 """
 from __future__ import annotations
 
+import ctypes
 import json
 import math
 import os
@@ -93,7 +94,8 @@ class FmuUnderTest:
         return self.inst.fmu.getReal([self.vr[n] for n in names])
 
     def step(self, t, h=H) -> int:
-        return self.inst._do_step(self.inst.c, t, h, 1)
+        # the master's own fmi2DoStep pointer: the raw status, where fmpy's doStep would raise
+        return self.inst.raw["fmi2DoStep"](self.inst.c_raw, ctypes.c_double(t), ctypes.c_double(h), 1)
 
     def close(self):
         if not self.inst.fatal:
