@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import pytest
+from cli_helpers import assert_one_line_error
 
 from cosim.scenarios import ScenarioError, load_scenario
 
@@ -11,15 +12,6 @@ from cosim.scenarios import ScenarioError, load_scenario
 def ftcekf(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "cosim.cli", *args], capture_output=True, text=True,
                           cwd=cwd, timeout=600)
-
-
-def assert_one_line_error(p, *needles):
-    assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
-    assert "Traceback" not in p.stderr
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, p.stderr
-    for n in needles:
-        assert n in lines[0], lines[0]
 
 
 def test_unknown_scenario(tmp_path):

@@ -14,6 +14,7 @@ from xml.etree import ElementTree as ET
 
 import numpy as np
 import pytest
+from cli_helpers import assert_one_line_error
 from fmpy import read_model_description
 
 from cosim.build import FMU_SPECS
@@ -35,15 +36,6 @@ EXAMPLE_LOG = ROOT / "examples" / "sensor_log.csv"
 def ftcekf(*args, cwd=None):
     return subprocess.run([sys.executable, "-c", "from cosim.cli import main; main()", *map(str, args)],
                           capture_output=True, text=True, cwd=cwd, timeout=600)
-
-
-def assert_one_line_error(p, *needles):
-    assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
-    assert "Traceback" not in p.stderr
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, p.stderr
-    for n in needles:
-        assert n in lines[0], lines[0]
 
 
 # =============================================================== 1. model descriptions

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_helpers import one_error_line
 
 from cosim.archive import ArchiveError, atomic_write_bytes, extract_fmu, read_member
 from cosim.master import BadParameter, MasterConfig, _Instance, run_system
@@ -55,11 +56,6 @@ def write_toml(path: Path, text: str) -> Path:
     return path
 
 
-def one_error_line(p) -> str:
-    assert "Traceback" not in p.stderr, p.stderr
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, p.stderr
-    return lines[0]
 
 
 @pytest.fixture
