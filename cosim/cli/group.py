@@ -1,8 +1,11 @@
 """The ``ftcekf`` command group and what every command shares.
 
-The commands live in the sibling modules (flights, interop, tune, campaign, clean), each
-registering on :data:`main`; :mod:`cosim.cli` imports them all.  This module
-imports no command module.
+The commands live in the sibling modules (flights, interop, tune, campaign, clean,
+calibrate), each registering on :data:`main`.  :mod:`cosim.cli` names, in
+:data:`COMMAND_MODULES`, which module registers which command; the group
+imports a command's module only when that command is asked for (``ftcekf run``
+does not pay for the tuning and campaign machinery), and all of them for the
+command list of ``ftcekf --help``.  This module imports no command module.
 
 Exit codes: 0 done, 1 simulation ended early, 2 bad input.
 
@@ -66,7 +69,26 @@ def _exit_process(code) -> None:
         os._exit(code)
 
 
+#: command name -> the cosim.cli module that registers it (filled by cosim/cli/__init__.py;
+#: tests/test_cli_lazy.py checks it against what the modules register)
+COMMAND_MODULES: dict[str, str] = {}
+
+
 class _Group(click.Group):
+    def _load(self, module: str) -> None:
+        import importlib
+        importlib.import_module(f"cosim.cli.{module}")
+
+    def get_command(self, ctx, cmd_name):
+        if cmd_name not in self.commands and cmd_name in COMMAND_MODULES:
+            self._load(COMMAND_MODULES[cmd_name])
+        return super().get_command(ctx, cmd_name)
+
+    def list_commands(self, ctx):
+        for module in sorted(set(COMMAND_MODULES.values())):
+            self._load(module)
+        return super().list_commands(ctx)
+
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
         if args is not None or not standalone_mode:   # called from Python (CliRunner, tests)
             return super().main(args, prog_name, complete_var, standalone_mode, **extra)
