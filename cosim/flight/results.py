@@ -379,6 +379,11 @@ def _writer_main() -> None:
         os.close(res_fd)
     except OSError:
         pass                      # the flight process is gone (killed): the file is what remains
+    # everything is written, closed and reported: leave without the interpreter's
+    # teardown (numpy and scipy loaded: some 30-50 ms the flight would wait for)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def _lock(fd: int) -> None:
