@@ -11,7 +11,7 @@ writer taken out (``RunResult.loop_wall_s - sink_wall_s``, recorded by running
 ``cosim.cli.main``, the ``ftcekf`` entry point, with run_system wrapped):
 "whole / loop" is the start-up and clean-up overhead of the command.
 
-    python bench/bench_long_flight.py [--durations 200 1000 3600] [--no-estimate] [--json out.json]
+    python bench/bench_long_flight.py [--durations 200 1000 3600] [--repeat N] [--no-estimate] [--json out.json]
 
 ``--cores`` keeps the older measurement: a one-hour flight on the cores in
 process (``cosim.flight.coreloop.simulate`` with ``record=False``), with the RSS
@@ -201,7 +201,7 @@ def estimate_hour(results_csv: Path, work: Path, fmu_dir: Path) -> dict:
     return r
 
 
-def main_fmu(durations, estimate: bool, json_path) -> int:
+def main_fmu(durations, estimate: bool, json_path, repeat: int = 1) -> int:
     from cosim.flight.runner import ensure_fmus
     fmu_dir = REPO / "fmus"
     ensure_fmus(fmu_dir)
@@ -211,11 +211,20 @@ def main_fmu(durations, estimate: bool, json_path) -> int:
         print(f"ftcekf run paper-s2 through the four FMUs, each in a fresh process (results in {work}):")
         print(f"{'stop [s]':>9} {'rows':>8} {'csv MB':>8} {'peak RSS MiB':>13} {'whole s':>8} "
               f"{'loop s':>8} {'writing s':>10} {'whole/loop':>10}")
+        medians = {}
         for T in durations:
-            r = fmu_flight(T, work, fmu_dir)
-            rows.append(r)
-            print(f"{T:>9g} {r['rows']:>8d} {r['csv_mb']:>8.1f} {r['peak_rss_mib']:>13.1f} {r['wall_s']:>8.2f} "
-                  f"{r['flight_loop_s']:>8.2f} {r['results_writing_s']:>10.2f} {r['whole_over_loop']:>10.3f}")
+            ratios = []
+            for _ in range(repeat):
+                r = fmu_flight(T, work, fmu_dir)
+                rows.append(r)
+                ratios.append(r["whole_over_loop"])
+                print(f"{T:>9g} {r['rows']:>8d} {r['csv_mb']:>8.1f} {r['peak_rss_mib']:>13.1f} "
+                      f"{r['wall_s']:>8.2f} {r['flight_loop_s']:>8.2f} {r['results_writing_s']:>10.2f} "
+                      f"{r['whole_over_loop']:>10.3f}")
+            medians[T] = float(np.median(ratios))
+        if repeat > 1:
+            print("median whole/loop over " + str(repeat) + " flights: "
+                  + ", ".join(f"{T:g} s: {m:.3f}" for T, m in medians.items()))
         est = None
         if estimate:
             longest = max(rows, key=lambda r: r["stop_time_s"])
@@ -233,13 +242,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--durations", type=float, nargs="+", default=[200.0, 1000.0, 3600.0],
                     help="flight stop times [s] (default 200 1000 3600)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="fly each duration this many times; prints the median whole/loop (default 1)")
     ap.add_argument("--no-estimate", action="store_true", help="skip ftcekf estimate on the longest log")
     ap.add_argument("--cores", action="store_true", help="the in-process flight on the cores instead")
     ap.add_argument("--minutes", type=float, default=60.0, help="--cores: simulated minutes (default 60)")
     ap.add_argument("--json", default=None, help="also write the measurements to this file")
     a = ap.parse_args(argv)
     if not a.cores:
-        return main_fmu(a.durations, not a.no_estimate, a.json)
+        return main_fmu(a.durations, not a.no_estimate, a.json, max(1, a.repeat))
     r = long_flight(a.minutes)
     print(f"simulated {r['simulated_s']:.0f} s ({r['steps']} steps), completed: {r['completed']} "
           f"({r['end_reason']})")
