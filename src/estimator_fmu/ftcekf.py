@@ -162,7 +162,11 @@ class FTCEKF:
         self._gyro_on = ft.gyro
         # one-sensor measurement stacks: the NIS of a sensor a filter does not use
         self._single = {s: MeasurementStack((s,), r, self.tuning.gyro_model, m_e) for s in MONITORED_SENSORS}
-        self._single_buf = {s: (np.zeros(3), self._single[s].new_jacobian()) for s in MONITORED_SENSORS}
+        # per sensor: h (3,), H (3, 12), H^T (a view of the same buffer) and R as a 3x3 diagonal
+        self._single_buf = {}
+        for s in MONITORED_SENSORS:
+            H3 = self._single[s].new_jacobian()
+            self._single_buf[s] = (np.zeros(3), H3, H3.T, np.diag(self._single[s].r_diag))
         self._HP3 = np.zeros((3, N_X))
         self._S3 = np.zeros((3, 3))
         # flat indices into S of the upper triangle of each 3x3 sensor block, per filter
@@ -301,6 +305,23 @@ class FTCEKF:
         if sensor == "gyro":
             return TEST_CODE.get(self._gyro_test(), 0) if self.detector.fault_flag else 0
         return self.monitors[sensor].test_code
+
+    def sensor_outputs(self) -> list:
+        """(fault 0/1, statistic, test code) of every sensor of MONITORED_SENSORS, flat, in
+        that order: :meth:`sensor_fault`, :meth:`sensor_statistic` (a non-finite one as
+        0.0) and :meth:`sensor_test_code` in one call (the FMU publishes them every step)."""
+        out = []
+        mons = self.monitors
+        for sn in MONITORED_SENSORS:
+            if sn == "gyro":
+                out += (int(self.detector.fault_flag), self.sensor_statistic(sn), self.sensor_test_code(sn))
+            else:
+                m = mons[sn]
+                out += (int(m.fault), m.statistic, m.test_code)
+        for i in range(1, len(out), 3):
+            if not math.isfinite(out[i]):
+                out[i] = 0.0
+        return out
 
     @property
     def active_sensors(self) -> int:
@@ -499,14 +520,15 @@ class FTCEKF:
     def _nis_single(self, f: CEKF, sname: str) -> float:
         """NIS of ``sname``'s reading against filter ``f``, which does not use it (before its update)."""
         st = self._single[sname]
-        h3, H3 = self._single_buf[sname]
+        h3, H3, H3t, R3 = self._single_buf[sname]
         st.evaluate(f.x, h3, H3)
         o = CHANNEL_OFFSET[sname]
         nu = (self._z[o:o + 3] - h3).tolist()
+        S3 = self._S3
         np.dot(H3, f.P, self._HP3)
-        np.dot(self._HP3, H3.T, self._S3)
-        S = (self._S3 + np.diag(st.r_diag)).ravel().tolist()
-        return nis3_flat(S, 0, nu, 0)
+        np.dot(self._HP3, H3t, S3)
+        S3 += R3
+        return nis3_flat(S3.ravel().tolist(), 0, nu, 0)
 
     def _update_keep(self) -> None:
         keep = np.ones(12)

@@ -40,6 +40,7 @@ _FT_MODES = ("auto", "on", "off")
 _SENSOR_WORDS = {"mag": ("uT", "magnetometer"), "gyro": ("rad/s", "gyroscope"),
                  "gps_pos": ("m", "GPS position"), "gps_vel": ("m/s", "GPS velocity")}
 _FT_OUT = {sn: (f"fault_{sn}", f"fault_stat_{sn}", f"fault_test_{sn}") for sn in MONITORED_SENSORS}
+_FT_OUT_NAMES = tuple(n for names in _FT_OUT.values() for n in names)   # the order of core.sensor_outputs()
 _TEST_TABLE = ", ".join(f"{i} = {n}" for i, n in enumerate(FAULT_TESTS))
 _HANDOVER_TABLE = ", ".join(f"{i} = {n}" for i, n in enumerate(HANDOVER_REASONS))
 _BITS_TABLE = ", ".join(f"{b} = {s}" for s, b in SENSOR_BITS.items())
@@ -331,11 +332,7 @@ class FTCEKF(ProjectSlave):
             self.detector_threshold_lower = float(det.lower_mean) if math.isfinite(det.lower_mean) else 0.0
         dt = core.detection_time_s
         self.detection_time_s = -1.0 if dt is None else dt + (self._t_origin_s or 0.0)
-        d = self.__dict__
-        for sn, (f, st, tc) in _FT_OUT.items():
-            v = core.sensor_statistic(sn)
-            d[f], d[st], d[tc] = int(core.sensor_fault(sn)), (v if math.isfinite(v) else 0.0), \
-                core.sensor_test_code(sn)
+        d.update(zip(_FT_OUT_NAMES, core.sensor_outputs()))
         self.active_sensors = core.active_sensors
         self.handover_reason = int(core.handover_reason)
 
