@@ -105,8 +105,18 @@ def test_toml_maps_onto_the_fmu_parameters(tmp_path, short_cal):
     assert png.exists() and png.stat().st_size > 10000
     tables = read_params_file(toml_path)
     assert set(tables) == {"Sensors", "FTCEKF"}
-    assert set(tables["FTCEKF"]) == {"R1", "R2", "R3", "R4"}
-    assert tables["FTCEKF"]["R2"] == pytest.approx(N_GIVEN ** 2 / DT, rel=0.06)
+    assert set(tables["FTCEKF"]) == {"r_preset", "R1", "R2", "R3", "R4"}
+    assert tables["FTCEKF"]["r_preset"] == "custom"          # R1..R4 are flown, never ignored
+    sp = tables["Sensors"]
+    assert sp["sigma_gyro_rad_s"] ** 2 == pytest.approx(N_GIVEN ** 2 / DT, rel=0.06)
+    # R2 = white + quantization + the biases the 12-state filter sees as noise (matched_r's rule,
+    # written out here again)
+    bias_ms = sum(sp[f"gyro_bias_{a}_rad_s"] ** 2 for a in "xyz") / 3.0
+    assert tables["FTCEKF"]["R2"] == pytest.approx(sp["sigma_gyro_rad_s"] ** 2 + sp["gyro_lsb_rad_s"] ** 2 / 12.0
+                                                   + bias_ms + sp["gyro_bias_instability_rad_s"] ** 2, rel=1e-12)
+    off_ms = sum(sp[f"mag_offset_{a}_uT"] ** 2 for a in "xyz") / 3.0
+    assert tables["FTCEKF"]["R1"] == pytest.approx(sp["sigma_mag_uT"] ** 2 + sp["mag_lsb_uT"] ** 2 / 12.0 + off_ms,
+                                                   rel=1e-12)
     # the Sensors table builds Sensors.fmu's core with the calibrated effects
     s = Sensors(instance_name="t")
     for k, v in tables["Sensors"].items():

@@ -21,7 +21,8 @@ import numpy as np
 from controller_fmu.gains import SMCGains, TABLE2
 from controller_fmu.reference import HoverReference, Reference, TABLE3_HELIX
 from controller_fmu.smc import SMCConfig, SMCController
-from estimator_fmu.config import MONITORED_SENSORS, Q_PRESETS, DetectorConfig, FaultToleranceConfig, FilterTuning
+from estimator_fmu.config import (MONITORED_SENSORS, Q_PRESETS, R_NAMES, DetectorConfig, FaultToleranceConfig,
+                                  FilterTuning, resolve_r)
 from estimator_fmu.ftcekf import FTCEKF
 from plant_fmu.airframe import NO_AIRFRAME, Airframe
 from plant_fmu.params import QuadrotorParams, TABLE4
@@ -96,7 +97,7 @@ def scenario_loop_config(scn, stop_time_s: Optional[float] = None) -> LoopConfig
         raise ValueError(f"scenario {scn.name!r}: SMC overrides {sorted(bad)} not supported by the core loop")
     gains = replace(TABLE2, **{k: (str(v) if k == "switching" else float(v)) for k, v in smc.items()})
     q_names = ("Q1", "Q2", "Q3", "Q4")
-    bad = set(ftc) - {"q_preset", *q_names, "R1", "R2", "R3", "R4", "P0"}
+    bad = set(ftc) - {"q_preset", *q_names, "r_preset", "noise_profile", *R_NAMES, "P0"}
     if bad:
         raise ValueError(f"scenario {scn.name!r}: FTCEKF overrides {sorted(bad)} not supported by the core loop")
     preset = ftc.pop("q_preset", scn.q_preset)
@@ -109,7 +110,11 @@ def scenario_loop_config(scn, stop_time_s: Optional[float] = None) -> LoopConfig
         if given:                     # refused by FTCEKF.fmu too: never silently ignored
             raise ValueError(f"scenario {scn.name!r}: {', '.join(given)} given, but Q1..Q4 are used only "
                              f"with q_preset = custom (q_preset = {preset!r})")
-    tuning = FilterTuning(**q, **{k: float(v) for k, v in ftc.items()}, gyro_model=scn.gyro_model)
+    # R1..R4 as FTCEKF.fmu resolves them (estimator_fmu.config.resolve_r)
+    r, _ = resolve_r(str(ftc.pop("r_preset", scn.r_preset)), str(ftc.pop("noise_profile", scn.noise_profile)),
+                     {n: float(ftc.pop(n)) for n in R_NAMES if n in ftc})
+    tuning = FilterTuning(**q, **dict(zip(R_NAMES, r)), **{k: float(v) for k, v in ftc.items()},
+                          gyro_model=scn.gyro_model)
     # every [[fault]] table, the whole receiver ("gps") as its gps_pos + gps_vel faults
     faults = tuple(FaultSpec(g.sensor, g.mode, g.axes, float(g.time_s), float(g.magnitude), float(g.probability))
                    for f in scn.faults if f.active for g in f.sensor_faults())

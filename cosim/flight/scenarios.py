@@ -11,6 +11,8 @@ A scenario is a built-in name (``paper-s1``, ``paper-s2``, ...) or a TOML file::
     feedback = "estimate"        # controller flies on "estimate" | "truth"
     estimator_mode = "ftcekf"    # "cekf1" (Scenario 1) | "ftcekf" (Scenario 2)
     q_preset = "optimized"       # "not_optimized" | "optimized" (Table 5)
+    r_preset = "auto"            # "auto" | "table5" | "matched" | "custom" (R1..R4 in [parameters.FTCEKF]);
+                                 # auto: custom if R1..R4 are set, table5 for "paper", matched otherwise
     detector_mode = "nis"        # "nis" | "paper"
     [fault]
     sensor = "gyro"              # "gyro" | "mag" | "gps_pos" | "gps_vel" | "gps" | "none"
@@ -119,6 +121,7 @@ class Scenario:
     feedback: str = "estimate"
     estimator_mode: str = "ftcekf"
     q_preset: str = "not_optimized"
+    r_preset: str = "auto"            # estimator_fmu.config.resolve_r
     detector_mode: str = "nis"
     algorithm: str = "gauss-seidel"
     fault: FaultConfig = FaultConfig()
@@ -144,6 +147,7 @@ class Scenario:
             "feedback": ("estimate", "truth"),
             "estimator_mode": ("cekf1", "ftcekf"),
             "q_preset": ("not_optimized", "optimized"),
+            "r_preset": ("auto", "table5", "matched", "custom"),
             "detector_mode": ("nis", "paper"),
             "algorithm": ("gauss-seidel", "jacobi"),
         }
@@ -193,6 +197,7 @@ class Scenario:
             },
             "FTCEKF": {
                 "mode": self.estimator_mode, "q_preset": self.q_preset,
+                "r_preset": self.r_preset, "noise_profile": self.noise_profile,
                 "detector_mode": self.detector_mode, "gyro_model": self.gyro_model,
                 "step_size_s": float(self.step_size_s),
             },

@@ -52,7 +52,8 @@ from cosim.flight.results import CSV_FORMAT
 from cosim.studies.estimate import LOG_NAMES, SensorLog, format_table
 from plant_fmu.params import QuadrotorParams
 from sensors_fmu.core import SensorSuite
-from sensors_fmu.models import BIAS_INSTABILITY_FACTOR, MAG_FIELD_EARTH_UT, magnetometer
+from estimator_fmu.config import matched_r
+from sensors_fmu.models import BIAS_INSTABILITY_FACTOR, MAG_FIELD_EARTH_UT, NoiseProfile, magnetometer
 
 AXES = "xyz"
 #: Slope tolerance of the -1/2 and +1/2 regions of the Allan deviation.
@@ -293,13 +294,29 @@ class Calibration:
             p["gps_rate_hz"] = float(g["rate_hz"])
         return p
 
-    def estimator_parameters(self) -> dict:
-        """FTCEKF.fmu measurement noise R1..R4 (variances per sample) matching the segment."""
+    def profile(self) -> NoiseProfile:
+        """The calibrated figures as a sensor profile (what a static log cannot show, the
+        scale factor, range, latency and outages, are 0; without GPS readings, so is GPS)."""
         s = self.sensors_parameters()
-        p = {"R1": s["sigma_mag_uT"] ** 2, "R2": s["sigma_gyro_rad_s"] ** 2}
+        return NoiseProfile(
+            sigma_mag_uT=s["sigma_mag_uT"], sigma_gyro_rad_s=s["sigma_gyro_rad_s"],
+            sigma_gps_pos_xy_m=s.get("sigma_gps_pos_xy_m", 0.0), sigma_gps_pos_z_m=s.get("sigma_gps_pos_z_m", 0.0),
+            sigma_gps_vel_m_s=s.get("sigma_gps_vel_m_s", 0.0), gps_pos_tau_s=s.get("gps_pos_tau_s", 0.0),
+            gyro_bias_rad_s=tuple(s[f"gyro_bias_{a}_rad_s"] for a in AXES),
+            gyro_bias_rw_rad_s_sqrt_s=s["gyro_bias_rw_rad_s_sqrt_s"],
+            gyro_bias_instability_rad_s=s["gyro_bias_instability_rad_s"], gyro_lsb_rad_s=s["gyro_lsb_rad_s"],
+            mag_offset_uT=tuple(s[f"mag_offset_{a}_uT"] for a in AXES), mag_lsb_uT=s["mag_lsb_uT"])
+
+    def estimator_parameters(self) -> dict:
+        """FTCEKF.fmu measurement noise matching the segment: ``r_preset = "custom"`` and
+        R1..R4 = :func:`estimator_fmu.config.matched_r` of :meth:`profile` (the same rule as
+        ``r_preset = "matched"`` on a named profile: white noise, quantization, and the biases
+        the 12-state filter counts as noise; no scale-factor term, a static log has no rate).
+        R3, R4 only with GPS readings in the log."""
+        r = matched_r(self.profile())
+        p = {"r_preset": "custom", "R1": r[0], "R2": r[1]}
         if self.gps:
-            p["R3"] = float(np.mean(np.square(self.gps["pos_std_m"])))
-            p["R4"] = float(np.mean(np.square(self.gps["vel_std_m_s"])))
+            p["R3"], p["R4"] = r[2], r[3]
         return p
 
 

@@ -41,6 +41,17 @@ Q_PRESETS: dict[str, tuple[float, float, float, float]] = {
 #: Initial state estimate of section 4: yaw estimate -pi/3 rad, everything else 0.
 X0_PAPER: tuple[float, ...] = (0.0, 0.0, -math.pi / 3.0) + (0.0,) * 9
 
+#: Table 5 measurement noise (R1, R2, R3, R4): uT^2, (rad/s)^2, m^2, (m/s)^2.
+TABLE5_R: tuple[float, float, float, float] = (0.3, 0.05, 0.1, 0.1)
+R_NAMES: tuple[str, ...] = ("R1", "R2", "R3", "R4")
+#: How R1..R4 are chosen (:func:`resolve_r`): "auto" = custom if any Ri is given, else
+#: table5 for the "paper" sensor profile and matched for every other one.
+R_PRESETS: tuple[str, ...] = ("auto", "table5", "matched", "custom")
+#: Body-rate RMS [rad/s] that turns the gyro scale-factor error into a noise variance in
+#: :func:`matched_r`: the order measured on the project's helices (paper-s2 over [3, 30] s:
+#: 0.44 / 0.24 / 0.03 rad/s on the three axes, the SMC reacting to the sensor noise).
+MATCHED_BODY_RATE_RMS_RAD_S = 0.5
+
 GYRO_MODELS = ("body", "euler")
 DETECTOR_MODES = ("nis", "paper")
 PAPER_W_SOURCES = ("measurement", "predicted")
@@ -109,6 +120,68 @@ def _check_windowed_test(cfg) -> None:
     object.__setattr__(cfg, "pfa_lower", pl)
 
 
+def matched_r(profile, body_rate_rms_rad_s: float = MATCHED_BODY_RATE_RMS_RAD_S) -> tuple[float, ...]:
+    """R1..R4 matched to a sensor profile (``sensors_fmu.models.NoiseProfile``):
+    the variance per axis of each reading's error about the model's prediction,
+    as the 12-state filter sees it (it has no bias states, so a bias counts as noise).
+
+    * R1 [uT^2] = sigma_mag^2 + LSB^2/12 + mean over the axes of the hard-iron offset^2;
+    * R2 [(rad/s)^2] = sigma_gyro^2 + LSB^2/12 + mean of the constant bias^2 + B^2 (bias
+      instability) + mean of the scale-factor error^2 x ``body_rate_rms_rad_s``^2;
+    * R3 [m^2] = mean of the three position variances (stationary Gauss-Markov, or white);
+    * R4 [(m/s)^2] = sigma_vel^2.
+
+    Left out, and why: the rate random walk (K^2 t: 5e-11 (rad/s)^2 after 200 s in the
+    ``realistic`` profile, against 7.6e-7 of white noise) and the GPS latency (it is a delay,
+    not a noise: the latency parameter of the fusion is its cure).
+    """
+    def ms(v):
+        return sum(float(x) ** 2 for x in v) / len(v)
+    p = profile
+    r1 = p.sigma_mag_uT ** 2 + p.mag_lsb_uT ** 2 / 12.0 + ms(p.mag_offset_uT)
+    r2 = (p.sigma_gyro_rad_s ** 2 + p.gyro_lsb_rad_s ** 2 / 12.0 + ms(p.gyro_bias_rad_s)
+          + p.gyro_bias_instability_rad_s ** 2 + ms(p.gyro_scale_error) * body_rate_rms_rad_s ** 2)
+    r3 = (2.0 * p.sigma_gps_pos_xy_m ** 2 + p.sigma_gps_pos_z_m ** 2) / 3.0
+    r4 = p.sigma_gps_vel_m_s ** 2
+    return (r1, r2, r3, r4)
+
+
+def resolve_r(r_preset: str, noise_profile: str, given: dict) -> tuple[tuple[float, ...], str]:
+    """The R1..R4 a filter flies, and the preset they come from ("table5", "matched", "custom").
+
+    ``given``: the Ri the user set ({"R2": 1e-4, ...}).  With "auto", any given Ri makes
+    the preset "custom" (the others keep Table 5's values); without, "table5" for the
+    ``"paper"`` noise profile and "matched" (:func:`matched_r`) for every other one.  An Ri
+    given beside an explicit "table5" or "matched" is refused (ConfigError): it would be
+    ignored without a word otherwise.
+    """
+    _choice("r_preset", r_preset, R_PRESETS)
+    bad = sorted(set(given) - set(R_NAMES))
+    if bad:
+        raise ConfigError("r_preset", f"unknown measurement-noise name(s) {bad}: R1..R4")
+    # a value equal to Table 5's counts as not given: FTCEKF.fmu cannot tell it from its
+    # start value, and every path resolves R the way the FMU does (set r_preset = custom
+    # and the Ri wanted: the ones not given keep Table 5's values)
+    given = {k: v for k, v in given.items() if v != TABLE5_R[R_NAMES.index(k)]}
+    preset = r_preset
+    if preset == "auto":
+        preset = "custom" if given else ("table5" if noise_profile == "paper" else "matched")
+    elif given and preset != "custom":
+        raise ConfigError("r_preset", f"{', '.join(f'{k} = {v!r}' for k, v in sorted(given.items()))} given, "
+                                      f"but R1..R4 are used only with r_preset = custom or auto "
+                                      f"(r_preset = {r_preset!r})")
+    if preset == "table5":
+        return TABLE5_R, preset
+    if preset == "matched":
+        from sensors_fmu.models import NOISE_PROFILES
+        if noise_profile not in NOISE_PROFILES:
+            raise ConfigError("noise_profile", f"r_preset = matched needs a named sensor profile "
+                                               f"({', '.join(NOISE_PROFILES)}), got {noise_profile!r}; "
+                                               "for other sensors set r_preset = custom and R1..R4")
+        return matched_r(NOISE_PROFILES[noise_profile]), preset
+    return tuple(float(given.get(n, TABLE5_R[i])) for i, n in enumerate(R_NAMES)), preset
+
+
 @dataclass(frozen=True)
 class FilterTuning:
     """Noise covariances, initial conditions and measurement model of both CEKFs.
@@ -136,10 +209,10 @@ class FilterTuning:
     Q2: float = Q_PRESETS["not_optimized"][1]
     Q3: float = Q_PRESETS["not_optimized"][2]
     Q4: float = Q_PRESETS["not_optimized"][3]
-    R1: float = 0.3
-    R2: float = 0.05
-    R3: float = 0.1
-    R4: float = 0.1
+    R1: float = TABLE5_R[0]
+    R2: float = TABLE5_R[1]
+    R3: float = TABLE5_R[2]
+    R4: float = TABLE5_R[3]
     X0: tuple = field(default=X0_PAPER)
     P0: float = 0.1
     gyro_model: str = "body"

@@ -16,9 +16,10 @@ import math
 from fmi_support.slave_base import ProjectSlave, SlaveError
 from plant_fmu.slave import check_declared
 from plant_fmu.params import STATE_DESCRIPTIONS, STATE_NAMES, STATE_UNITS, QuadrotorParams, TABLE4
+from sensors_fmu.models import NOISE_PROFILES
 from estimator_fmu.config import (DETECTOR_MODES, GYRO_MODELS, MONITORED_SENSORS, PAPER_W_SOURCES, Q_PRESETS,
-                                  SCENARIOS, X0_PAPER, ConfigError, DetectorConfig, FaultToleranceConfig,
-                                  FilterTuning, SensorTestConfig)
+                                  R_NAMES, SCENARIOS, X0_PAPER, ConfigError, DetectorConfig, FaultToleranceConfig,
+                                  FilterTuning, SensorTestConfig, resolve_r)
 from estimator_fmu.ftcekf import HANDOVER_REASONS, SENSOR_BITS, FTCEKF as FTCEKFCore
 from estimator_fmu.monitor import FAULT_TESTS
 
@@ -147,10 +148,18 @@ class FTCEKF(ProjectSlave):
             self.real(name, "parameter", unit=unit, min=0.0, start=getattr(_TUNING, name),
                       description=f"process noise variance per step on the {desc} "
                                   f"(used when q_preset = custom)")
+        self.string("r_preset", "parameter", start="auto",
+                    description="measurement noise: table5 (R of Table 5), matched (from the sensor profile "
+                                "noise_profile), custom (R1..R4), or auto: custom if any of R1..R4 is set, "
+                                "else table5 for noise_profile = paper and matched for the others")
+        self.string("noise_profile", "parameter", start="paper",
+                    description=f"sensor profile that r_preset = matched reads: {', '.join(NOISE_PROFILES)} "
+                                "(Sensors.fmu's profiles, docs/sensors.md)")
         for name, unit, desc in (("R1", "uT2", "magnetometer"), ("R2", "rad2/s2", "gyroscope"),
                                  ("R3", "m2", "GPS position"), ("R4", "m2/s2", "GPS velocity")):
             self.real(name, "parameter", unit=unit, min=0.0, start=getattr(_TUNING, name),
-                      description=f"{desc} measurement noise variance per axis (Table 5), > 0")
+                      description=f"{desc} measurement noise variance per axis (used when r_preset = "
+                                  f"custom, or auto with an Ri set; start: Table 5), > 0")
         self.real("P0", "parameter", min=0.0, start=_TUNING.P0,
                   description="initial covariance P0 * I(12) (variance in each state's unit squared), > 0")
         for i, (name, unit, desc) in enumerate(zip(STATE_NAMES, STATE_UNITS, STATE_DESCRIPTIONS)):
@@ -263,8 +272,11 @@ class FTCEKF(ProjectSlave):
                                      Iz=float(self.Iz)).scaled(drag=drag)
             q = (tuple(float(getattr(self, n)) for n in ("Q1", "Q2", "Q3", "Q4"))
                  if self.q_preset == "custom" else Q_PRESETS[self.q_preset])
-            tuning = FilterTuning(Q1=q[0], Q2=q[1], Q3=q[2], Q4=q[3],
-                                  R1=float(self.R1), R2=float(self.R2), R3=float(self.R3), R4=float(self.R4),
+            # R1..R4 moved from their start values count as set: resolve_r refuses them beside
+            # table5 / matched, FilterTuning checks their values
+            given = {n: float(getattr(self, n)) for n in R_NAMES if float(getattr(self, n)) != getattr(_TUNING, n)}
+            r, _r_from = resolve_r(self.r_preset, self.noise_profile, given)
+            tuning = FilterTuning(Q1=q[0], Q2=q[1], Q3=q[2], Q4=q[3], R1=r[0], R2=r[1], R3=r[2], R4=r[3],
                                   X0=tuple(float(getattr(self, n + "0_hat")) for n in STATE_NAMES),
                                   P0=float(self.P0), gyro_model=self.gyro_model)
             detector = DetectorConfig(mode=self.detector_mode, window=int(self.window),

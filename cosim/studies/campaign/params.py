@@ -18,8 +18,9 @@ from typing import Any, Optional
 import numpy as np
 
 from controller_fmu.reference import HelixReference, HoverReference, RefSample, TABLE3_HELIX
-from estimator_fmu.config import (DETECTOR_MODES, GYRO_MODELS, PAPER_W_SOURCES, Q_PRESETS, SCENARIOS,
-                                  DetectorConfig, FaultToleranceConfig, FilterTuning, SensorTestConfig)
+from estimator_fmu.config import (DETECTOR_MODES, GYRO_MODELS, PAPER_W_SOURCES, Q_PRESETS, R_NAMES, R_PRESETS,
+                                  SCENARIOS, DetectorConfig, FaultToleranceConfig, FilterTuning, SensorTestConfig,
+                                  resolve_r)
 from plant_fmu.params import TABLE4
 from sensors_fmu.faults import AXES, FAULT_MODES, SENSORS, FaultSpec
 from sensors_fmu.models import NOISE_PROFILES
@@ -30,7 +31,6 @@ class SpecError(ValueError):
 
 
 _DET = DetectorConfig()
-_TUN = FilterTuning()
 
 #: Trajectories: helix/hover are the SMC FMU's; figure8 and line exist on the core path only.
 TRAJECTORIES = ("helix", "hover", "figure8", "line")
@@ -95,7 +95,10 @@ class RunParams:
     Model mismatch: the PLANT flies ``TABLE4.scaled(mass_factor, inertia_factor,
     drag_factor)`` while the estimator and the controller keep Table 4 (what
     they believe), i.e. a factor 1.1 is a vehicle 10 % heavier than its model.
-    Q1..Q4 / R1..R4 = None take the ``q_preset`` / Table 5 values.
+    Q1..Q4 = None take the ``q_preset`` values; R1..R4 are resolved from ``r_preset``,
+    ``noise`` and the Ri given (not None) as FTCEKF.fmu resolves them
+    (:func:`estimator_fmu.config.resolve_r`: auto = Table 5 for the paper profile,
+    matched to the profile otherwise, custom when an Ri is given).
     ``stop_after_fault_s`` > 0 ends a faulty flight at min(duration_s,
     onset + stop_after_fault_s) (cheaper campaigns; 0 = off; with a second fault, its
     onset).  ``fault_sensor = "gps"`` is the whole receiver (gps_pos and gps_vel with the
@@ -150,6 +153,7 @@ class RunParams:
     Q2: Optional[float] = None
     Q3: Optional[float] = None
     Q4: Optional[float] = None
+    r_preset: str = "auto"
     R1: Optional[float] = None
     R2: Optional[float] = None
     R3: Optional[float] = None
@@ -262,8 +266,8 @@ class RunParams:
 
     def tuning(self) -> FilterTuning:
         q = self.q_values()
-        r = tuple(float(getattr(_TUN, n) if getattr(self, n) is None else getattr(self, n))
-                  for n in ("R1", "R2", "R3", "R4"))
+        r, _ = resolve_r(self.r_preset, self.noise,
+                         {n: float(getattr(self, n)) for n in R_NAMES if getattr(self, n) is not None})
         return FilterTuning(Q1=q[0], Q2=q[1], Q3=q[2], Q4=q[3], R1=r[0], R2=r[1], R3=r[2], R4=r[3],
                             gyro_model=self.gyro_model)
 
@@ -336,7 +340,7 @@ class RunParams:
                "stuck_count": det.stuck_count, "persistence": det.persistence,
                "arming_delay_s": det.arming_delay_s, "rho": det.rho, "mu": det.mu,
                "paper_w_source": det.paper_w_source,
-               "R1": tun.R1, "R2": tun.R2, "R3": tun.R3, "R4": tun.R4}
+               "r_preset": "custom", "R1": tun.R1, "R2": tun.R2, "R3": tun.R3, "R4": tun.R4}
         if any(getattr(self, n) is not None for n in ("Q1", "Q2", "Q3", "Q4")):
             est.update(q_preset="custom", Q1=tun.Q1, Q2=tun.Q2, Q3=tun.Q3, Q4=tun.Q4)
         est.update(fault_tolerance=self.fault_tolerance,
@@ -366,7 +370,7 @@ _CHOICES: dict[str, tuple] = {
     "noise": tuple(NOISE_PROFILES), "gyro_model": GYRO_MODELS, "trajectory": TRAJECTORIES,
     "fault_sensor": FAULT_SENSORS, "fault_mode": FAULT_MODES, "estimator_mode": SCENARIOS,
     "fault2_sensor": FAULT_SENSORS, "fault2_mode": FAULT_MODES, "fault_tolerance": FT_MODES,
-    "feedback": FEEDBACKS, "q_preset": tuple(Q_PRESETS), "detector_mode": DETECTOR_MODES,
+    "feedback": FEEDBACKS, "q_preset": tuple(Q_PRESETS), "r_preset": R_PRESETS, "detector_mode": DETECTOR_MODES,
     "paper_w_source": PAPER_W_SOURCES, "monitor_mode": ("none",) + tuple(DETECTOR_MODES),
 }
 _POSITIVE = {"duration_s", "step_size_s", "mass_factor", "inertia_factor", "gust_tau_s",
