@@ -24,15 +24,16 @@ def test_paper_profile_matches_table5():
 def test_realistic_figures_by_hand():
     """docs/sensors.md's figures, written out: HMC5883L 0.2 uT, 1/1090 G LSB, offset (2, -1.5, 1) uT;
     MPU-6000 0.05 deg/s per sample, 1/131 deg/s LSB, bias (0.2, -0.15, 0.1) deg/s, B = 0.003 deg/s,
-    scale (1, -1.5, 2) % at 0.5 rad/s; u-blox 2.5 m CEP (x1.5 vertical), 0.05 m/s."""
+    scale (1, -1.5, 2) % at 0.5 rad/s; u-blox 2.5 m CEP (x1.5 vertical), 0.05 m/s, 0.1 s latency."""
     r1, r2, r3, r4 = matched_r(NOISE_PROFILES["realistic"])
     assert r1 == pytest.approx(0.2 ** 2 + (0.1 / 1.09) ** 2 / 12 + (4 + 2.25 + 1) / 3, rel=1e-12)
     gyro = ((0.05 * DEG) ** 2 + (DEG / 131) ** 2 / 12 + (0.04 + 0.0225 + 0.01) / 3 * DEG ** 2
             + (0.003 * DEG) ** 2 + (1e-4 + 2.25e-4 + 4e-4) / 3 * 0.25)
     assert r2 == pytest.approx(gyro, rel=1e-9)
     s_xy = 2.5 / math.sqrt(2 * math.log(2))
-    assert r3 == pytest.approx((2 * s_xy ** 2 + (1.5 * s_xy) ** 2) / 3, rel=1e-12)
-    assert r4 == pytest.approx(0.05 ** 2, rel=1e-12)
+    # + the motion over the 0.1 s GPS latency at 1.25 m/s and 1.1 m/s^2
+    assert r3 == pytest.approx((2 * s_xy ** 2 + (1.5 * s_xy) ** 2) / 3 + (1.25 * 0.1) ** 2, rel=1e-12)
+    assert r4 == pytest.approx(0.05 ** 2 + (1.1 * 0.1) ** 2, rel=1e-12)
 
 
 def test_resolve_auto_table5_matched_custom():

@@ -227,7 +227,7 @@ def simulate(cfg: LoopConfig, record: Record | bool = Record.TRACE, record_filte
         sensors = SensorSuite(cfg.noise, gyro_model=cfg.gyro_model, gps_rate_hz=cfg.gps_rate_hz, dt_s=h,
                               faults=list(cfg.faults), seed=cfg.seed)
         est = FTCEKF(cfg.tuning, cfg.detector, cfg.estimator_mode, cfg.model_params, monitor=cfg.monitor,
-                     fault_tolerance=cfg.fault_tolerance)
+                     fault_tolerance=cfg.fault_tolerance, noise_profile=cfg.noise)
     wind_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x77696E64]))
     w = cfg.wind
     gust = np.zeros(3)

@@ -51,6 +51,11 @@ R_PRESETS: tuple[str, ...] = ("auto", "table5", "matched", "custom")
 #: :func:`matched_r`: the order measured on the project's helices (paper-s2 over [3, 30] s:
 #: 0.44 / 0.24 / 0.03 rad/s on the three axes, the SMC reacting to the sensor noise).
 MATCHED_BODY_RATE_RMS_RAD_S = 0.5
+#: Speed and acceleration RMS per axis [m/s, m/s^2] that turn the GPS latency into a noise
+#: variance in :func:`matched_r` (the filter fuses a delayed reading as a current one): measured
+#: on paper-s2 over [3, 60] s, per axis 1.34 / 1.33 / 1.00 m/s and 1.27 / 1.32 / 0.07 m/s^2.
+MATCHED_SPEED_RMS_M_S = 1.25
+MATCHED_ACCEL_RMS_M_S2 = 1.1
 
 GYRO_MODELS = ("body", "euler")
 DETECTOR_MODES = ("nis", "paper")
@@ -118,6 +123,38 @@ def _check_windowed_test(cfg) -> None:
         raise ConfigError("pfa_lower", f"must be in [0, 0.5) (0 disables), got {pl!r}")
     object.__setattr__(cfg, "pfa_upper", pu)
     object.__setattr__(cfg, "pfa_lower", pl)
+    for name in ("lsb", "noise_std", "calibration_s"):        # None: from the sensor profile
+        if getattr(cfg, name) is not None:
+            object.__setattr__(cfg, name, _nonneg(name, getattr(cfg, name)))
+    sp = _finite("stuck_pfa", cfg.stuck_pfa)
+    if not 0.0 < sp < 0.5:
+        raise ConfigError("stuck_pfa", f"must be in (0, 0.5), got {sp!r}")
+    object.__setattr__(cfg, "stuck_pfa", sp)
+
+
+#: NIS calibration [s] after arming for the sensor profiles other than "paper" (whose true
+#: noise is Table 5's R: there the plain chi-square quantiles hold and the paper reproduces).
+PROFILE_CALIBRATION_S = 20.0
+
+
+def resolve_profile_tests(cfg, sensor: str, noise_profile: str):
+    """``cfg`` (DetectorConfig or SensorTestConfig of ``sensor``) with its None fields
+    (lsb, noise_std, calibration_s) taken from the sensor profile ``noise_profile``:
+    the profile's quantization step and white noise std of that sensor (GPS: not
+    quantized), and :data:`PROFILE_CALIBRATION_S` for profiles other than "paper".
+    An unknown profile name (a custom sensor) gives 0 everywhere."""
+    from dataclasses import replace
+    from sensors_fmu.models import NOISE_PROFILES
+    p = NOISE_PROFILES.get(noise_profile)
+    lsb, std = 0.0, 0.0
+    if p is not None and sensor == "gyro":
+        lsb, std = p.gyro_lsb_rad_s, p.sigma_gyro_rad_s
+    elif p is not None and sensor == "mag":
+        lsb, std = p.mag_lsb_uT, p.sigma_mag_uT
+    cal = PROFILE_CALIBRATION_S if p is not None and noise_profile != "paper" else 0.0
+    return replace(cfg, lsb=lsb if cfg.lsb is None else cfg.lsb,
+                   noise_std=std if cfg.noise_std is None else cfg.noise_std,
+                   calibration_s=cal if cfg.calibration_s is None else cfg.calibration_s)
 
 
 def matched_r(profile, body_rate_rms_rad_s: float = MATCHED_BODY_RATE_RMS_RAD_S) -> tuple[float, ...]:
@@ -128,12 +165,14 @@ def matched_r(profile, body_rate_rms_rad_s: float = MATCHED_BODY_RATE_RMS_RAD_S)
     * R1 [uT^2] = sigma_mag^2 + LSB^2/12 + mean over the axes of the hard-iron offset^2;
     * R2 [(rad/s)^2] = sigma_gyro^2 + LSB^2/12 + mean of the constant bias^2 + B^2 (bias
       instability) + mean of the scale-factor error^2 x ``body_rate_rms_rad_s``^2;
-    * R3 [m^2] = mean of the three position variances (stationary Gauss-Markov, or white);
-    * R4 [(m/s)^2] = sigma_vel^2.
+    * R3 [m^2] = mean of the three position variances (stationary Gauss-Markov, or white)
+      + (speed RMS x GPS latency)^2;
+    * R4 [(m/s)^2] = sigma_vel^2 + (acceleration RMS x GPS latency)^2.
 
-    Left out, and why: the rate random walk (K^2 t: 5e-11 (rad/s)^2 after 200 s in the
-    ``realistic`` profile, against 7.6e-7 of white noise) and the GPS latency (it is a delay,
-    not a noise: the latency parameter of the fusion is its cure).
+    The latency terms: the filter fuses a reading of t - latency as a reading of t, whose
+    error is then the motion over the latency (:data:`MATCHED_SPEED_RMS_M_S`,
+    :data:`MATCHED_ACCEL_RMS_M_S2`).  Left out: the rate random walk (K^2 t: 5e-11
+    (rad/s)^2 after 200 s in the ``realistic`` profile, against 7.6e-7 of white noise).
     """
     def ms(v):
         return sum(float(x) ** 2 for x in v) / len(v)
@@ -141,8 +180,9 @@ def matched_r(profile, body_rate_rms_rad_s: float = MATCHED_BODY_RATE_RMS_RAD_S)
     r1 = p.sigma_mag_uT ** 2 + p.mag_lsb_uT ** 2 / 12.0 + ms(p.mag_offset_uT)
     r2 = (p.sigma_gyro_rad_s ** 2 + p.gyro_lsb_rad_s ** 2 / 12.0 + ms(p.gyro_bias_rad_s)
           + p.gyro_bias_instability_rad_s ** 2 + ms(p.gyro_scale_error) * body_rate_rms_rad_s ** 2)
-    r3 = (2.0 * p.sigma_gps_pos_xy_m ** 2 + p.sigma_gps_pos_z_m ** 2) / 3.0
-    r4 = p.sigma_gps_vel_m_s ** 2
+    lat = p.gps_latency_s
+    r3 = (2.0 * p.sigma_gps_pos_xy_m ** 2 + p.sigma_gps_pos_z_m ** 2) / 3.0 + (MATCHED_SPEED_RMS_M_S * lat) ** 2
+    r4 = p.sigma_gps_vel_m_s ** 2 + (MATCHED_ACCEL_RMS_M_S2 * lat) ** 2
     return (r1, r2, r3, r4)
 
 
@@ -278,6 +318,22 @@ class DetectorConfig:
         Consecutive failing tests needed to declare the fault (>= 1).
     arming_delay_s : float
         No test is evaluated before this time [s] (start-up convergence from X0).
+    lsb : float or None
+        Quantization step of the readings [the sensor's unit]; 0 = not quantized; None =
+        the sensor profile's (:func:`resolve_profile_tests`).  With
+        ``lsb`` > 0 the stuck check fails a run of identical codes only as long as a
+        healthy sensor with ``noise_std`` reaches with probability ``stuck_pfa`` per
+        sample (estimator_fmu.calibration): ``stuck_count`` is then a lower bound.
+    noise_std : float or None
+        White noise std of one reading [the sensor's unit] (the stuck check's noise-to-LSB
+        ratio); None = the sensor profile's.
+    stuck_pfa : float
+        Per-sample false-alarm probability of the quantization-aware stuck check, in (0, 0.5).
+    calibration_s : float
+        NIS calibration [s]: the window thresholds are fitted to the NIS measured over
+        this long after arming (estimator_fmu.calibration; the NIS tests arm at its end,
+        the stuck and non-finite checks at arming); 0 = off (plain chi-square quantiles);
+        None = :data:`PROFILE_CALIBRATION_S` for a sensor profile other than "paper", else 0.
     rho : float
         Penalty rho of eq. (46) (paper mode), > 0.
     mu : float
@@ -298,6 +354,10 @@ class DetectorConfig:
     pfa_lower: float = 1.0e-8
     stuck_count: int = 3
     persistence: int = 3
+    lsb: float | None = None
+    noise_std: float | None = None
+    stuck_pfa: float = 1.0e-9
+    calibration_s: float | None = None
     arming_delay_s: float = 5.0
     rho: float = 0.011
     mu: float = 3.08125
@@ -347,6 +407,22 @@ class SensorTestConfig:
         A declared sensor is re-admitted after passing its test (run against the
         active filter, which does not use it) without a failure for this long [s];
         0 = never re-admit.
+    lsb : float or None
+        Quantization step of the readings [the sensor's unit]; 0 = not quantized; None =
+        the sensor profile's (:func:`resolve_profile_tests`).  With
+        ``lsb`` > 0 the stuck check fails a run of identical codes only as long as a
+        healthy sensor with ``noise_std`` reaches with probability ``stuck_pfa`` per
+        sample (estimator_fmu.calibration): ``stuck_count`` is then a lower bound.
+    noise_std : float or None
+        White noise std of one reading [the sensor's unit] (the stuck check's noise-to-LSB
+        ratio); None = the sensor profile's.
+    stuck_pfa : float
+        Per-sample false-alarm probability of the quantization-aware stuck check, in (0, 0.5).
+    calibration_s : float
+        NIS calibration [s]: the window thresholds are fitted to the NIS measured over
+        this long after arming (estimator_fmu.calibration; the NIS tests arm at its end,
+        the stuck and non-finite checks at arming); 0 = off (plain chi-square quantiles);
+        None = :data:`PROFILE_CALIBRATION_S` for a sensor profile other than "paper", else 0.
     """
 
     enabled: bool = True
@@ -356,6 +432,10 @@ class SensorTestConfig:
     stuck_count: int = 3
     persistence: int = 3
     readmit_s: float = 2.0
+    lsb: float | None = None
+    noise_std: float | None = None
+    stuck_pfa: float = 1.0e-9
+    calibration_s: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, (bool, np.bool_)):

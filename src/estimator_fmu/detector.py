@@ -80,8 +80,7 @@ from __future__ import annotations
 
 import math
 
-from scipy.special import chdtri, gammaincinv
-
+from estimator_fmu.calibration import NisCalibration, effective_stuck_count, window_thresholds
 from estimator_fmu.config import DetectorConfig
 
 _NAN = float("nan")
@@ -181,19 +180,28 @@ class GyroFaultDetector:
         self._paper = config.mode == "paper"
         self._w_meas = config.paper_w_source == "measurement"
         n = config.window
-        dof = 3 * n
-        # thresholds on the window sum of NIS ~ chi2(3N), computed once
-        # upper: chi2.isf(pfa_upper, 3N); lower: chi2.ppf(pfa_lower, 3N) = 2 P^-1(3N/2, pfa_lower)
-        self.upper_threshold = float(chdtri(dof, config.pfa_upper))
-        self.lower_threshold = (float(2.0 * gammaincinv(0.5 * dof, config.pfa_lower))
-                                if config.pfa_lower > 0.0 else -math.inf)
-        self.upper_mean = self.upper_threshold / n
-        self.lower_mean = self.lower_threshold / n
         self._n = n
-        self._stuck = config.stuck_count
+        # thresholds on the window sum of NIS ~ chi2(3N), computed once (and again at the end
+        # of the NIS calibration, estimator_fmu.calibration):
+        # upper: chi2.isf(pfa_upper, 3N); lower: chi2.ppf(pfa_lower, 3N) = 2 P^-1(3N/2, pfa_lower)
+        self._set_thresholds(1.0, 3.0)
+        # the stuck run length, raised for a quantized gyro (config.lsb > 0); 0 = off
+        self.stuck_count = effective_stuck_count(config)
+        self._stuck = self.stuck_count
         self._persist = config.persistence
         self._arm_s = config.arming_delay_s
+        # NIS calibration over [arming, arming + calibration_s): the NIS tests wait for its end;
+        # it is kept through reset() (a re-admitted gyro is the same sensor on the same filter)
+        self.calibration = (NisCalibration(config.arming_delay_s, config.calibration_s)
+                            if config.mode == "nis" and config.calibration_s else None)
         self.reset()
+
+    def _set_thresholds(self, a: float, k1: float) -> None:
+        cfg = self.config
+        up, lo = window_thresholds(self._n, cfg.pfa_upper, cfg.pfa_lower, a, k1)
+        self.upper_threshold, self.lower_threshold = up[-1], lo[-1]
+        self.upper_mean = self.upper_threshold / self._n
+        self.lower_mean = self.lower_threshold / self._n
 
     def reset(self) -> None:
         """Back to the state before the first sample."""
@@ -262,7 +270,10 @@ class GyroFaultDetector:
                         self._count += 1
                     wsum = math.fsum(self._buf)       # exact, independent of the ring order
                     self.statistic = wsum / self._count
-                    if self._count == self._n:
+                    cal = self.calibration
+                    if cal is not None and not cal.done and cal.add(t_s, v):
+                        self._set_thresholds(*cal.scale())
+                    if self._count == self._n and (cal is None or cal.done):
                         # window sum ~ chi2(3N) under a healthy gyro
                         if wsum > self.upper_threshold:
                             reasons.append("nis_upper")
@@ -295,6 +306,7 @@ class GyroFaultDetector:
             "likelihood": [_enc(v) for v in self.likelihood], "failing": bool(self.failing),
             "fault_flag": bool(self.fault_flag), "detection_time_s": self.detection_time_s,
             "reason": self.reason,
+            "calibration": None if self.calibration is None else self.calibration.get_state(),
         }
 
     def set_state(self, state: dict) -> None:
@@ -316,3 +328,11 @@ class GyroFaultDetector:
         d = state["detection_time_s"]
         self.detection_time_s = None if d is None else float(d)
         self.reason = str(state["reason"])
+        cal = state.get("calibration")
+        if (cal is None) != (self.calibration is None):
+            raise ValueError("detector state: NIS calibration "
+                             f"{'absent' if cal is None else 'present'}, this detector has "
+                             f"{'none' if self.calibration is None else 'one'} (calibration_s)")
+        if cal is not None:
+            self.calibration.set_state(cal)
+            self._set_thresholds(*(self.calibration.scale() if self.calibration.done else (1.0, 3.0)))

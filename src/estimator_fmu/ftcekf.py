@@ -20,15 +20,15 @@ is X0 at t_0 = 0.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
-from scipy.special import chdtri
 
 from plant_fmu.dynamics import QuadrotorModel
 from plant_fmu.params import QuadrotorParams, TABLE4
 from sensors_fmu.models import MAG_FIELD_EARTH_UT
 from estimator_fmu.config import (MONITORED_SENSORS, SCENARIOS, ConfigError, DetectorConfig,
-                                  FaultToleranceConfig, FilterTuning, SensorTestConfig)
+                                  FaultToleranceConfig, FilterTuning, SensorTestConfig, resolve_profile_tests)
 from estimator_fmu.detector import GyroFaultDetector
 from estimator_fmu.ekf import CEKF, N_X, _enc
 from estimator_fmu.measurement import (AXIS_NAMES, CEKF1_CHANNELS, CEKF2_CHANNELS, CHANNEL_OFFSET,
@@ -74,6 +74,11 @@ class FTCEKF:
         ``detector`` but passive: its flag never switches the filter (it is in
         :attr:`monitor`).  For comparing two detectors on the same flights
         (campaigns); None (default) runs none.
+    noise_profile : str
+        The sensor profile (sensors_fmu.models.NOISE_PROFILES name, or any other
+        name for sensors of none of them) that fills the tests' settings left None:
+        quantization step and noise of the gyro and magnetometer, and the NIS
+        calibration length (config.resolve_profile_tests).  "paper": none.
 
     Notes
     -----
@@ -96,7 +101,7 @@ class FTCEKF:
     def __init__(self, tuning: FilterTuning = FilterTuning(), detector: DetectorConfig = DetectorConfig(),
                  scenario: str = "ftcekf", params: QuadrotorParams = TABLE4,
                  m_earth_uT=MAG_FIELD_EARTH_UT, monitor: DetectorConfig | None = None,
-                 fault_tolerance: FaultToleranceConfig | None = None) -> None:
+                 fault_tolerance: FaultToleranceConfig | None = None, noise_profile: str = "paper") -> None:
         if scenario not in SCENARIOS:
             raise ConfigError("scenario", f"must be one of {', '.join(SCENARIOS)}; got {scenario!r}")
         if not isinstance(tuning, FilterTuning):
@@ -115,8 +120,13 @@ class FTCEKF:
                           q, tuning.X0, tuning.P0)
         self.cekf2 = (CEKF(self.model, MeasurementStack(CEKF2_CHANNELS, r, tuning.gyro_model, m_e),
                            q, tuning.X0, tuning.P0) if scenario == "ftcekf" else None)
+        if not isinstance(detector, DetectorConfig):
+            raise ValueError(f"detector must be a DetectorConfig, got {type(detector).__name__}")
+        self.noise_profile = str(noise_profile)
+        detector = resolve_profile_tests(detector, "gyro", self.noise_profile)
         self.detector = GyroFaultDetector(detector)
-        self.monitor = None if monitor is None else GyroFaultDetector(monitor)
+        self.monitor = (None if monitor is None
+                        else GyroFaultDetector(resolve_profile_tests(monitor, "gyro", self.noise_profile)))
         g = self.cekf1.stack.offset["gyro"]
         self._gyro = slice(g, g + 3)
         # h_gyro(X_bar) enters only the paper detector with w = the prediction
@@ -148,15 +158,20 @@ class FTCEKF:
         if not isinstance(ft, FaultToleranceConfig):
             raise ValueError(f"fault_tolerance must be a FaultToleranceConfig, got {type(ft).__name__}")
         ft = ft.resolved(detector.mode)
+        ft = replace(ft, **{sn: resolve_profile_tests(getattr(ft, sn), sn, self.noise_profile) for sn in _NON_GYRO})
         self.fault_tolerance = ft
         self._ft = ft.enabled
         arm = detector.arming_delay_s
         self.monitors: dict[str, SensorMonitor] = {
             s: SensorMonitor(s, getattr(ft, s), arm) for s in _NON_GYRO}
         # the gyro's declaration is the detector's; this monitor only re-admits it (tests against CEKF2)
+        # (plain chi-square quantiles: its NIS is against CEKF2, which the detector's
+        # calibration on CEKF1 does not describe)
         gcfg = SensorTestConfig(window=detector.window, pfa_upper=detector.pfa_upper,
                                 pfa_lower=detector.pfa_lower, stuck_count=detector.stuck_count,
-                                persistence=detector.persistence, readmit_s=ft.gyro_readmit_s)
+                                persistence=detector.persistence, readmit_s=ft.gyro_readmit_s,
+                                lsb=detector.lsb, noise_std=detector.noise_std, stuck_pfa=detector.stuck_pfa,
+                                calibration_s=0.0)
         self.monitors["gyro"] = SensorMonitor("gyro", gcfg, arm)
         self._enabled = {s: getattr(ft, s).enabled for s in _NON_GYRO}
         self._gyro_on = ft.gyro
@@ -646,8 +661,7 @@ class FTCEKF:
             sc = 0.0 if f.healthy else math.inf
             for sname in others:
                 if counts[sname]:
-                    cfg = self.monitors[sname].config
-                    sc = max(sc, sums[sname] / float(chdtri(3 * counts[sname], cfg.pfa_upper)))
+                    sc = max(sc, sums[sname] / self.monitors[sname].sum_threshold(counts[sname]))
             scores[c] = sc
         self.isolation_scores = scores
         best = min(cands, key=lambda c: scores[c])

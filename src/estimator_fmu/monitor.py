@@ -32,8 +32,9 @@ from __future__ import annotations
 
 import math
 
-from scipy.special import chdtri, gammaincinv
+from scipy.special import chdtri
 
+from estimator_fmu.calibration import NisCalibration, effective_stuck_count, window_thresholds
 from estimator_fmu.config import SensorTestConfig
 
 #: Which test declared a fault: index = the ``fault_test_<sensor>`` FMU code.
@@ -111,10 +112,14 @@ class SensorMonitor:
         self.config = config
         n = config.window
         self._n = n
-        self._up = [float(chdtri(3 * c, config.pfa_upper)) for c in range(1, n + 1)]
-        self._lo = ([float(2.0 * gammaincinv(1.5 * c, config.pfa_lower)) for c in range(1, n + 1)]
-                    if config.pfa_lower > 0.0 else [-math.inf] * n)
-        self._stuck = config.stuck_count
+        self._up, self._lo = window_thresholds(n, config.pfa_upper, config.pfa_lower)
+        # the stuck run length, raised for a quantized sensor (config.lsb > 0); 0 = off
+        self.stuck_count = effective_stuck_count(config)
+        self._stuck = self.stuck_count
+        # NIS calibration over [arming, arming + calibration_s) (estimator_fmu.calibration): the
+        # NIS tests wait for its end; kept through reset() and restart_window()
+        self.calibration = (NisCalibration(arming_delay_s, config.calibration_s)
+                            if config.calibration_s else None)
         self._persist = config.persistence
         self._readmit = config.readmit_s
         self._arm_s = arming_delay_s - 1e-9
@@ -183,7 +188,12 @@ class SensorMonitor:
             c = self._count
             s = self._sum
             self.statistic = s / c
-            if s > self._up[c - 1]:
+            cal = self.calibration
+            if cal is not None and not cal.done:
+                if cal.add(t_s, nis):
+                    self._up, self._lo = window_thresholds(self._n, self.config.pfa_upper,
+                                                           self.config.pfa_lower, *cal.scale())
+            elif s > self._up[c - 1]:
                 code = _UPPER
             elif s < self._lo[c - 1]:
                 code = _LOWER
@@ -253,6 +263,15 @@ class SensorMonitor:
         self.pass_since_s = None
         self.n_declared += 1
 
+    def sum_threshold(self, count: int) -> float:
+        """Upper-tail threshold on a sum of ``count`` NIS samples (calibrated once the NIS
+        calibration has ended): a chi2(k1 count) quantile times a."""
+        plain = float(chdtri(3 * count, self.config.pfa_upper))
+        if self.calibration is None or not self.calibration.done:
+            return plain
+        a, k1 = self.calibration.scale()
+        return max(plain, a * float(chdtri(k1 * count, self.config.pfa_upper)))   # (only relaxes)
+
     @property
     def readmit_time_s(self) -> float:
         """Passing time [s] the current declaration needs for re-admission (with the backoff)."""
@@ -266,7 +285,8 @@ class SensorMonitor:
                 "consec": self._consec, "run_start_s": self._run_start_s, "run_code": self._run_code,
                 "statistic": _enc(self.statistic), "failing": self.failing, "fault": self.fault,
                 "test_code": self.test_code, "first_fail_s": self.first_fail_s,
-                "pass_since_s": self.pass_since_s, "n_declared": self.n_declared}
+                "pass_since_s": self.pass_since_s, "n_declared": self.n_declared,
+                "calibration": None if self.calibration is None else self.calibration.get_state()}
 
     def set_state(self, s: dict) -> None:
         """Restore :meth:`get_state`'s result."""
@@ -288,3 +308,13 @@ class SensorMonitor:
         self.first_fail_s = None if s["first_fail_s"] is None else float(s["first_fail_s"])
         self.pass_since_s = None if s["pass_since_s"] is None else float(s["pass_since_s"])
         self.n_declared = int(s["n_declared"])
+        cal = s.get("calibration")
+        if (cal is None) != (self.calibration is None):
+            raise ValueError(f"{self.name} monitor state: NIS calibration "
+                             f"{'absent' if cal is None else 'present'}, this monitor has "
+                             f"{'none' if self.calibration is None else 'one'} (calibration_s)")
+        if cal is not None:
+            self.calibration.set_state(cal)
+            self._up, self._lo = window_thresholds(self._n, self.config.pfa_upper, self.config.pfa_lower,
+                                                   *(self.calibration.scale() if self.calibration.done
+                                                     else (1.0, 3.0)))

@@ -17,9 +17,9 @@ from fmi_support.slave_base import ProjectSlave, SlaveError
 from plant_fmu.slave import check_declared
 from plant_fmu.params import STATE_DESCRIPTIONS, STATE_NAMES, STATE_UNITS, QuadrotorParams, TABLE4
 from sensors_fmu.models import NOISE_PROFILES
-from estimator_fmu.config import (DETECTOR_MODES, GYRO_MODELS, MONITORED_SENSORS, PAPER_W_SOURCES, Q_PRESETS,
-                                  R_NAMES, SCENARIOS, X0_PAPER, ConfigError, DetectorConfig, FaultToleranceConfig,
-                                  FilterTuning, SensorTestConfig, resolve_r)
+from estimator_fmu.config import (DETECTOR_MODES, GYRO_MODELS, MONITORED_SENSORS, PAPER_W_SOURCES,
+                                  PROFILE_CALIBRATION_S, Q_PRESETS, R_NAMES, SCENARIOS, X0_PAPER, ConfigError,
+                                  DetectorConfig, FaultToleranceConfig, FilterTuning, SensorTestConfig, resolve_r)
 from estimator_fmu.ftcekf import HANDOVER_REASONS, SENSOR_BITS, FTCEKF as FTCEKFCore
 from estimator_fmu.monitor import FAULT_TESTS
 
@@ -31,6 +31,12 @@ MAX_HISTORY_S = 60.0
 #: upper bound on h / step_size_s (filter predictions in one doStep): a bound on the work per call
 MAX_PREDICTIONS_PER_STEP = 10_000
 _TUNING = FilterTuning()
+
+
+def _auto(v) -> float | None:
+    """An FMU parameter whose -1 means "from the sensor profile" (None in the configuration)."""
+    v = float(v)
+    return None if v == -1.0 else v
 _HAT_NAMES = tuple(n + "_hat" for n in STATE_NAMES)
 _SIGMA_NAMES = tuple("sigma_" + n for n in STATE_NAMES)
 _DETECTOR = DetectorConfig()
@@ -57,7 +63,11 @@ _SENSOR_PARAMS = (
 )
 
 #: FMU variable of each configuration field whose name differs.
-_FIELD_TO_VARIABLE = {"mode": "detector_mode", "scenario": "mode"}
+_FIELD_TO_VARIABLE = {"mode": "detector_mode", "scenario": "mode", "lsb": "lsb_gyro_rad_s",
+                      "noise_std": "noise_std_gyro_rad_s", "calibration_s": "nis_calibration_s"}
+#: the same for the tests of mag, gps_pos, gps_vel (None: <field>_<sensor>)
+_SENSOR_FIELD_TO_VARIABLE = {"readmit_s": "readmit_{}_s", "lsb": "lsb_{}_uT", "noise_std": "noise_std_{}_uT",
+                             "calibration_s": "nis_calibration_s", "stuck_pfa": "stuck_pfa"}
 _FIELD_TO_VARIABLE.update({f"X0[{i}]": f"{n}0_hat" for i, n in enumerate(STATE_NAMES)})
 
 _SENSOR_INPUTS = (
@@ -183,6 +193,22 @@ class FTCEKF(ProjectSlave):
                   description="no detector test before this time after the start, >= 0")
         self.integer("stuck_count", "parameter", min=0, start=_DETECTOR.stuck_count,
                      description="bit-identical consecutive gyro readings that fail the test; 0 = off, else >= 2")
+        # real sensors (estimator_fmu.calibration): quantization-aware stuck check, NIS calibration
+        for name, unit, what in (("lsb_gyro_rad_s", "rad/s", "gyro quantization step"),
+                                 ("noise_std_gyro_rad_s", "rad/s", "gyro white noise std per sample"),
+                                 ("lsb_mag_uT", "uT", "magnetometer quantization step"),
+                                 ("noise_std_mag_uT", "uT", "magnetometer white noise std per sample")):
+            self.real(name, "parameter", unit=unit, min=-1.0, start=-1.0,
+                      description=f"{what} for the quantization-aware stuck check; 0 = not quantized "
+                                  "(lsb), -1 = the noise_profile's figure (paper: not quantized)")
+        self.real("stuck_pfa", "parameter", unit="1", min=0.0, max=0.5, start=_DETECTOR.stuck_pfa,
+                  description="per-sample false-alarm probability of the stuck check of a quantized sensor, "
+                              "in (0, 0.5): it sets the run of identical codes that fails the test")
+        self.real("nis_calibration_s", "parameter", unit="s", min=-1.0, start=-1.0,
+                  description="NIS tests calibrated over this long after arming_delay_s (their thresholds "
+                              "fitted to the measured NIS mean, spread and correlation); 0 = off (plain "
+                              "chi-square); -1 = auto: 0 for noise_profile = paper, "
+                              f"{PROFILE_CALIBRATION_S:g} s for the other profiles")
         self.real("rho", "parameter", unit="1", min=0.0, start=_DETECTOR.rho,
                   description="penalty rho of eq. 46 (paper mode), > 0")
         self.real("mu", "parameter", unit="1", min=0.0, start=_DETECTOR.mu,
@@ -283,9 +309,12 @@ class FTCEKF(ProjectSlave):
                                       pfa_upper=float(self.pfa_upper), pfa_lower=float(self.pfa_lower),
                                       stuck_count=int(self.stuck_count), persistence=int(self.persistence),
                                       arming_delay_s=float(self.arming_delay_s), rho=float(self.rho),
+                                      lsb=_auto(self.lsb_gyro_rad_s), noise_std=_auto(self.noise_std_gyro_rad_s),
+                                      stuck_pfa=float(self.stuck_pfa), calibration_s=_auto(self.nis_calibration_s),
                                       mu=float(self.mu), paper_w_source=self.paper_w_source)
             ft = self._fault_tolerance()
-            core = FTCEKFCore(tuning, detector, self.mode, params, fault_tolerance=ft)
+            core = FTCEKFCore(tuning, detector, self.mode, params, fault_tolerance=ft,
+                              noise_profile=self.noise_profile)
         except ConfigError as exc:
             var = _FIELD_TO_VARIABLE.get(exc.field, exc.field)
             raise SlaveError(f"{var}: {str(exc).split(': ', 1)[1]}") from exc
@@ -300,7 +329,10 @@ class FTCEKF(ProjectSlave):
             raise SlaveError(f"fault_tolerance = {self.fault_tolerance!r}: must be one of {', '.join(_FT_MODES)}")
         tests = {}
         for sn in ("mag", "gps_pos", "gps_vel"):
-            kw = {"enabled": bool(getattr(self, f"monitor_{sn}"))}
+            kw = {"enabled": bool(getattr(self, f"monitor_{sn}")), "stuck_pfa": float(self.stuck_pfa),
+                  "calibration_s": _auto(self.nis_calibration_s)}
+            if sn == "mag":
+                kw.update(lsb=_auto(self.lsb_mag_uT), noise_std=_auto(self.noise_std_mag_uT))
             for suffix, kind, _unit, _desc in _SENSOR_PARAMS:
                 name = f"{suffix}_{sn}" if suffix != "readmit_s" else f"readmit_{sn}_s"
                 v = getattr(self, name)
@@ -308,7 +340,8 @@ class FTCEKF(ProjectSlave):
             try:
                 tests[sn] = SensorTestConfig(**kw)
             except ConfigError as exc:
-                var = f"{exc.field}_{sn}" if exc.field != "readmit_s" else f"readmit_{sn}_s"
+                var = _SENSOR_FIELD_TO_VARIABLE.get(exc.field, "{}_" + sn).format(
+                    sn if exc.field in _SENSOR_FIELD_TO_VARIABLE else exc.field)
                 raise SlaveError(f"{var}: {str(exc).split(': ', 1)[1]}") from exc
         enabled = {"auto": None, "on": True, "off": False}[self.fault_tolerance]
         try:

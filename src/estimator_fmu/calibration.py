@@ -1,0 +1,198 @@
+"""Fault tests that stay valid on real sensors: window thresholds calibrated over an
+interval after arming, and a stuck check that knows the quantization.
+
+Used by the gyro detector (:mod:`estimator_fmu.detector`) and the per-sensor
+monitors (:mod:`estimator_fmu.monitor`); docs/fault-tolerance.md, "Real sensors".
+
+Window thresholds
+-----------------
+A healthy sensor on a consistent filter gives NIS ~ chi2(3) per sample, and the
+sum of c independent samples is chi2(3c).  With an R that is not the true noise
+(a bias counted as noise, a correlated GPS error, model mismatch) neither holds:
+the mean is off 3, the spread off 6, and successive samples are correlated.  The
+calibration measures, over ``calibration_s`` after arming, the NIS mean m, its
+variance v and its lag-1 autocorrelation r, and models the window sum of c samples
+by the moment-matched scaled chi-square (Satterthwaite)
+
+    W_c ~ a chi2(k1 c),   a = v f / (2 m),   k1 = 2 m^2 / (v f),   f = (1 + r) / (1 - r),
+
+whose mean c m and variance c v f are those of a sum of c samples of an AR(1)
+sequence with that mean, variance and correlation.  The uncalibrated test is the
+case m = 3, v = 6, r = 0 (a = 1, k1 = 3): bit for bit the plain chi2(3c) quantiles.
+The calibrated mean is clamped to [3 / MAX_SCALE, 3 MAX_SCALE]: a sensor that
+is already far off during the calibration is not calibrated into health.  And a
+calibration only ever relaxes a test (:func:`window_thresholds`): the upper
+threshold is never below the plain chi-square one, the lower never above.
+
+Stuck check
+-----------
+An unquantized sensor never repeats a float (stuck_count = 3 is then safe).  A
+quantized one repeats codes: with white noise of std sigma on a constant signal
+at offset u of an LSB L, n successive codes are all equal with probability
+
+    p_n(u) = sum_j P_j(u)^n,   P_j(u) = Phi((j + 1/2 - u) L / sigma) - Phi((j - 1/2 - u) L / sigma).
+
+The run length n that fails the test is the smallest with 3 max_u p_n(u) <= stuck_pfa
+(three axes, the worst offset): a healthy sensor trips the check with at most that
+probability per sample.  When p is so close to 1 that no run length works
+(noise far below one LSB: a healthy sensor at rest shows one code for ever), the
+stuck check is off and :func:`stuck_run_length` returns 0.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.special import chdtri, gammaincinv, ndtr
+
+#: Bound on the calibrated NIS scale m / 3 (and its inverse).
+MAX_SCALE = 30.0
+#: Bound on the correlation factor f = (1 + r) / (1 - r) of the calibration.
+MAX_CORRELATION_FACTOR = 50.0
+#: Largest stuck run length (beyond it the check is off: a stuck sensor would take too long).
+MAX_STUCK_RUN = 10_000
+
+_NAN = float("nan")
+
+
+def window_thresholds(n: int, pfa_upper: float, pfa_lower: float, a: float = 1.0,
+                      k1: float = 3.0) -> tuple[list[float], list[float]]:
+    """Thresholds on the window sum of c = 1..n NIS samples, W_c ~ a chi2(k1 c):
+    (upper, lower) lists of n values; the lower ones are -inf when pfa_lower = 0.
+
+    A calibrated model (a, k1) != (1, 3) only ever relaxes a test: the upper
+    threshold is the larger of the calibrated and the plain chi2(3c) one, the lower
+    the smaller.  A sensor quieter than its R (a bias counted as noise and absorbed by
+    the state) keeps the plain upper test, so an error the size of its R is not a
+    fault; one noisier than its R keeps the plain lower test."""
+    up = [a * float(chdtri(k1 * c, pfa_upper)) for c in range(1, n + 1)]
+    lo = ([a * float(2.0 * gammaincinv(0.5 * k1 * c, pfa_lower)) for c in range(1, n + 1)]
+          if pfa_lower > 0.0 else [-math.inf] * n)
+    if (a, k1) != (1.0, 3.0):
+        pu, pl = window_thresholds(n, pfa_upper, pfa_lower)
+        up = [max(x, y) for x, y in zip(up, pu)]
+        lo = [min(x, y) for x, y in zip(lo, pl)]
+    return up, lo
+
+
+def _code_probabilities(noise_std: float, lsb: float, n_offsets: int = 64) -> np.ndarray:
+    """P_j(u) (module docstring): (n_offsets, codes) for offsets u = 0, 1/n_offsets, ... of an LSB."""
+    s = noise_std / lsb                               # noise in LSBs
+    half = int(math.ceil(8.0 * s)) + 2
+    u = np.arange(n_offsets)[:, None] / n_offsets
+    j = np.arange(-half, half + 1)[None, :]
+    return ndtr((j + 0.5 - u) / s) - ndtr((j - 0.5 - u) / s)
+
+
+def run_probability(noise_std: float, lsb: float, n: int) -> float:
+    """Worst case over the signal's offset within an LSB of the probability that ``n``
+    successive codes of a quantized reading with white noise ``noise_std`` are all equal:
+    max over u of sum_j P_j(u)^n (a constant signal: the hover, the worst case)."""
+    if lsb <= 0.0:
+        return 0.0
+    if noise_std <= 0.0:
+        return 1.0
+    return min(float(np.max(np.sum(_code_probabilities(noise_std, lsb) ** n, axis=1))), 1.0)
+
+
+def repeat_probability(noise_std: float, lsb: float) -> float:
+    """:func:`run_probability` of two codes: two successive codes equal."""
+    return run_probability(noise_std, lsb, 2)
+
+
+def stuck_run_length(noise_std: float, lsb: float, stuck_pfa: float, axes: int = 3) -> int:
+    """Smallest run n of identical codes with ``axes`` x :func:`run_probability` <= ``stuck_pfa``:
+    a healthy sensor fails the stuck check with at most that probability per sample; 0 (no
+    stuck check) when none up to :data:`MAX_STUCK_RUN` (noise far below one LSB)."""
+    if lsb <= 0.0:
+        return 2
+    if noise_std <= 0.0:
+        return 0
+    P = _code_probabilities(noise_std, lsb)
+    if axes * float(np.max(np.sum(P ** MAX_STUCK_RUN, axis=1))) > stuck_pfa:
+        return 0
+    lo, hi = 1, MAX_STUCK_RUN              # prob(lo) > pfa/axes >= prob(hi): bisect (prob falls with n)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if axes * float(np.max(np.sum(P ** mid, axis=1))) <= stuck_pfa:
+            hi = mid
+        else:
+            lo = mid
+    return max(2, hi)
+
+
+def effective_stuck_count(cfg) -> int:
+    """The stuck run length a windowed test config (DetectorConfig / SensorTestConfig) flies:
+    its ``stuck_count``, raised to :func:`stuck_run_length` when its readings are quantized
+    (``lsb`` > 0); 0 (off) if the check is off or cannot tell a stuck sensor from a quiet one."""
+    if cfg.stuck_count == 0 or not cfg.lsb:          # off, unquantized (0) or not resolved (None)
+        return cfg.stuck_count
+    n = stuck_run_length(cfg.noise_std, cfg.lsb, cfg.stuck_pfa)
+    return 0 if n == 0 else max(cfg.stuck_count, n)
+
+
+class NisCalibration:
+    """Running moments of the NIS over [start_s, start_s + length_s) (module docstring).
+
+    :meth:`add` takes each finite NIS sample; once a sample at or after the end
+    arrives, :attr:`done` is set and :meth:`scale` gives (a, k1)."""
+
+    def __init__(self, start_s: float, length_s: float) -> None:
+        self.start_s = float(start_s)
+        self.end_s = float(start_s) + float(length_s)
+        self.reset()
+
+    def reset(self) -> None:
+        self.n = 0
+        self.s1 = self.s2 = self.s12 = 0.0
+        self.first = self.last = _NAN
+        self.done = False
+
+    def add(self, t_s: float, nis: float) -> bool:
+        """Take one sample; True exactly once: when the interval has just ended."""
+        if self.done:
+            return False
+        if t_s >= self.end_s - 1e-9:
+            self.done = True
+            return True
+        if t_s >= self.start_s - 1e-9 and nis == nis:
+            if self.n:
+                self.s12 += nis * self.last
+            else:
+                self.first = nis
+            self.n += 1
+            self.s1 += nis
+            self.s2 += nis * nis
+            self.last = nis
+        return False
+
+    def moments(self) -> tuple[float, float, float]:
+        """(mean, variance, lag-1 autocorrelation) of the samples taken (3, 6, 0 with fewer than 3)."""
+        n = self.n
+        if n < 3:
+            return 3.0, 6.0, 0.0
+        m = self.s1 / n
+        v = max(self.s2 / n - m * m, 0.0)
+        if v <= 0.0:
+            return m, v, 0.0
+        c1 = (self.s12 - m * (self.s1 - self.first) - m * (self.s1 - self.last) + (n - 1) * m * m) / (n - 1)
+        return m, v, max(-0.99, min(0.99, c1 / v))
+
+    def scale(self) -> tuple[float, float]:
+        """(a, k1) of W_c ~ a chi2(k1 c) from the moments, clamped (module docstring)."""
+        m, v, r = self.moments()
+        m = min(max(m, 3.0 / MAX_SCALE), 3.0 * MAX_SCALE)
+        f = min(max((1.0 + r) / (1.0 - r), 1.0), MAX_CORRELATION_FACTOR)
+        v = max(v, 1e-3 * m * m)
+        return v * f / (2.0 * m), 2.0 * m * m / (v * f)
+
+    def get_state(self) -> dict:
+        enc = (lambda v: v if math.isfinite(v) else repr(v))
+        return {"n": self.n, "s1": self.s1, "s2": self.s2, "s12": self.s12, "first": enc(self.first),
+                "last": enc(self.last), "done": self.done}
+
+    def set_state(self, s: dict) -> None:
+        self.n = int(s["n"])
+        self.s1, self.s2, self.s12 = float(s["s1"]), float(s["s2"]), float(s["s12"])
+        self.first, self.last = float(s["first"]), float(s["last"])
+        self.done = bool(s["done"])

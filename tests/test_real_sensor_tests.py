@@ -1,0 +1,194 @@
+"""Fault tests on real sensors (issue 14 item 4): estimator_fmu.calibration (NIS calibration over
+an interval after arming, quantization-aware stuck check), their use in the gyro detector and the
+per-sensor monitors, and the defaults a sensor profile gives them."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.special import chdtri, gammaincinv
+
+from estimator_fmu.calibration import (NisCalibration, repeat_probability, stuck_run_length,
+                                       window_thresholds)
+from estimator_fmu.config import DetectorConfig, SensorTestConfig, resolve_profile_tests
+from estimator_fmu.detector import GyroFaultDetector
+from estimator_fmu.monitor import SensorMonitor
+from sensors_fmu.models import NOISE_PROFILES, quantize
+from test_estimator_slave import make_slave
+
+S3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+
+
+def test_plain_thresholds_are_the_chi_square_quantiles_bit_for_bit():
+    up, lo = window_thresholds(50, 1e-8, 1e-8)
+    assert up == [float(chdtri(3 * c, 1e-8)) for c in range(1, 51)]
+    assert lo == [float(2.0 * gammaincinv(1.5 * c, 1e-8)) for c in range(1, 51)]
+    assert window_thresholds(4, 1e-8, 0.0)[1] == [-math.inf] * 4
+
+
+def test_a_calibration_only_relaxes():
+    pu, pl = window_thresholds(20, 1e-6, 1e-6)
+    for a, k1 in ((0.1, 3.0), (10.0, 3.0), (2.0, 0.5), (0.5, 12.0)):
+        up, lo = window_thresholds(20, 1e-6, 1e-6, a, k1)
+        assert all(x >= y for x, y in zip(up, pu)) and all(x <= y for x, y in zip(lo, pl))
+    up, _ = window_thresholds(20, 1e-6, 1e-6, 10.0, 3.0)
+    assert up[-1] == pytest.approx(10.0 * chdtri(60, 1e-6))
+
+
+@pytest.mark.parametrize("ratio", [0.5, 1.0, 2.2, 6.5])
+def test_repeat_probability_against_monte_carlo(ratio):
+    """Two successive codes equal: the computed worst case over the offset, against simulated
+    quantized white noise at the worst of a few offsets (1e5 pairs each)."""
+    lsb = 1.0
+    p = repeat_probability(ratio * lsb, lsb)
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    for u in np.linspace(0.0, 0.5, 6):
+        x = u + ratio * rng.standard_normal(100_001)
+        q = np.round(x / lsb)
+        worst = max(worst, float(np.mean(q[1:] == q[:-1])))
+    assert worst == pytest.approx(p, abs=4 * math.sqrt(p * (1 - p) / 1e5) + 0.002)
+    assert repeat_probability(0.0, 1.0) == 1.0 and repeat_probability(1.0, 0.0) == 0.0
+
+
+def test_stuck_run_length_holds_its_false_alarm_probability():
+    """A healthy quantized sensor (3 axes, sigma = LSB, constant signal at the worst offset):
+    runs of the computed length occur at most at the stated rate; one sample shorter, they are
+    more frequent than it (the length is the smallest that works)."""
+    pfa = 1e-3
+    n = stuck_run_length(1.0, 1.0, pfa)
+    assert n >= 3
+    rng = np.random.default_rng(11)
+    m = 400_000
+    u = 0.0                                  # the signal on a code: the worst offset
+    q = np.round(u + rng.standard_normal((m, 3)))
+    run = np.ones((m, 3), dtype=int)
+    for k in range(1, m):
+        same = q[k] == q[k - 1]
+        run[k] = np.where(same, run[k - 1] + 1, 1)
+    rate = lambda length: float(np.mean((run >= length).any(axis=1)))   # noqa: E731
+    assert rate(n) <= pfa * 1.2
+    assert rate(n - 1) > 0.8 * pfa
+    assert stuck_run_length(1e-6, 1.0, 1e-9) == 0          # noise far below an LSB: no stuck check
+
+
+def _chi2_3(rng, n, scale=1.0):
+    return scale * np.sum(rng.standard_normal((n, 3)) ** 2, axis=1)
+
+
+def test_calibration_moments():
+    rng = np.random.default_rng(3)
+    cal = NisCalibration(0.0, 100.0)
+    for i, v in enumerate(_chi2_3(rng, 20_000)):
+        cal.add(i * 0.001, float(v))
+    a, k1 = cal.scale()
+    assert a == pytest.approx(1.0, abs=0.05) and k1 == pytest.approx(3.0, rel=0.05)
+    cal = NisCalibration(0.0, 100.0)
+    for i, v in enumerate(_chi2_3(rng, 20_000, 0.1)):
+        cal.add(i * 0.001, float(v))
+    assert cal.scale()[0] == pytest.approx(0.1, rel=0.05)
+    # correlated: an AR(1) sequence of chi2 draws raises the spread factor
+    cal = NisCalibration(0.0, 100.0)
+    v = 3.0
+    for i, e in enumerate(_chi2_3(rng, 20_000)):
+        v = 0.9 * v + 0.1 * float(e)
+        cal.add(i * 0.001, v)
+    m, var, r = cal.moments()
+    assert r == pytest.approx(0.9, abs=0.03)
+    assert cal.add(100.0, 1.0) and cal.done and not cal.add(101.0, 1.0)
+
+
+def _feed(det, rng, t0, t1, scale, dt=0.01, fault_from=None):
+    """Gyro detector fed nu ~ N(0, scale) with S = I: NIS ~ scale chi2(3); from ``fault_from`` on,
+    nu is 10 sigma off.  Returns the declaration time or None."""
+    for k in range(int(round((t1 - t0) / dt))):
+        t = t0 + k * dt
+        nu = list(math.sqrt(scale) * rng.standard_normal(3))
+        if fault_from is not None and t >= fault_from:
+            nu = [x + 10.0 for x in nu]
+        z = list(rng.standard_normal(3))            # never repeats: no stuck check
+        if det.step(t, z, nu, S3, None):
+            return det.detection_time_s
+    return None
+
+
+def test_calibrated_gyro_detector_takes_a_quiet_sensor_and_still_sees_a_fault():
+    rng = np.random.default_rng(5)
+    # NIS ten times below chi2(3) (R overestimated): the plain lower tail declares at arming
+    plain = GyroFaultDetector(DetectorConfig(pfa_lower=1e-8, arming_delay_s=5.0, calibration_s=0.0))
+    assert _feed(plain, rng, 0.0, 10.0, 0.1) == pytest.approx(5.0, abs=0.6)
+    assert plain.reason == "nis_lower"
+    cal = GyroFaultDetector(DetectorConfig(pfa_lower=1e-8, arming_delay_s=5.0, calibration_s=10.0))
+    assert _feed(cal, rng, 0.0, 60.0, 0.1) is None
+    assert cal.calibration.done and cal.calibration.scale()[0] == pytest.approx(0.1, rel=0.15)
+    cal2 = GyroFaultDetector(DetectorConfig(pfa_lower=1e-8, arming_delay_s=5.0, calibration_s=10.0))
+    t = _feed(cal2, rng, 0.0, 60.0, 0.1, fault_from=40.0)
+    assert t is not None and 40.0 <= t < 40.1 and cal2.reason == "nis_upper"
+
+
+def test_calibration_state_round_trip_mid_calibration():
+    rng = np.random.default_rng(9)
+    cfg = DetectorConfig(arming_delay_s=1.0, calibration_s=5.0)
+    a, b = GyroFaultDetector(cfg), GyroFaultDetector(cfg)
+    _feed(a, rng, 0.0, 3.0, 0.2)
+    b.set_state(a.get_state())
+    seq = np.random.default_rng(1)
+    for det in (a, b):
+        r = np.random.default_rng(1)
+        _feed(det, r, 3.0, 20.0, 0.2)
+    assert a.get_state() == b.get_state() and a.upper_threshold == b.upper_threshold
+    with pytest.raises(ValueError, match="NIS calibration"):
+        GyroFaultDetector(DetectorConfig()).set_state(a.get_state())
+    del seq
+
+
+def test_quantized_sensor_stuck_check():
+    """A realistic magnetometer (0.2 uT noise, 1/1090 G LSB) at rest repeats codes: the plain
+    stuck_count 3 declares it, the quantization-aware run length does not; a reading that
+    really sticks is declared after that run length."""
+    p = NOISE_PROFILES["realistic"]
+    rng = np.random.default_rng(2)
+    z0 = (20.0, 1.0, -40.0)
+
+    def fly(cfg, stick_at=None, n=3000):
+        mon = SensorMonitor("mag", cfg, 0.0)
+        last = None
+        for k in range(n):
+            z = tuple(quantize(v + p.sigma_mag_uT * rng.standard_normal(), p.mag_lsb_uT) for v in z0)
+            if stick_at is not None and k >= stick_at:
+                z = last
+            last = z
+            if mon.step(k * 0.01, z, 3.0) > 0:
+                return k, mon
+        return None, mon
+
+    k, mon = fly(SensorTestConfig(lsb=0.0, noise_std=0.0))
+    assert k is not None and mon.test_code == 3            # "stuck" on a healthy sensor
+    cfg = SensorTestConfig(lsb=p.mag_lsb_uT, noise_std=p.sigma_mag_uT)
+    k, mon = fly(cfg)
+    assert k is None and mon.stuck_count > 3
+    k, mon = fly(cfg, stick_at=1000)
+    assert k is not None and 1000 <= k <= 1000 + mon.stuck_count + mon.config.persistence
+
+
+def test_profile_defaults():
+    d = resolve_profile_tests(DetectorConfig(), "gyro", "realistic")
+    p = NOISE_PROFILES["realistic"]
+    assert (d.lsb, d.noise_std, d.calibration_s) == (p.gyro_lsb_rad_s, p.sigma_gyro_rad_s, 20.0)
+    assert resolve_profile_tests(DetectorConfig(), "gyro", "paper").calibration_s == 0.0
+    s = resolve_profile_tests(SensorTestConfig(calibration_s=0.0, lsb=0.0), "mag", "realistic")
+    assert (s.lsb, s.noise_std, s.calibration_s) == (0.0, p.sigma_mag_uT, 0.0)   # explicit values kept
+    assert resolve_profile_tests(SensorTestConfig(), "gps_pos", "realistic").lsb == 0.0
+
+
+def test_slave_parameters_reach_the_tests():
+    s = make_slave(noise_profile="realistic")
+    det, mag = s.core.detector, s.core.monitors["mag"]
+    assert det.calibration is not None and mag.calibration is not None
+    assert det.stuck_count == stuck_run_length(NOISE_PROFILES["realistic"].sigma_gyro_rad_s,
+                                               NOISE_PROFILES["realistic"].gyro_lsb_rad_s, 1e-9)
+    s = make_slave()
+    assert s.core.detector.calibration is None and s.core.detector.stuck_count == 3
+    s = make_slave(noise_profile="realistic", nis_calibration_s=0.0, lsb_gyro_rad_s=0.0)
+    assert s.core.detector.calibration is None and s.core.detector.stuck_count == 3
