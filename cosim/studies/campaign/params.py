@@ -183,6 +183,11 @@ class RunParams:
     ft_pfa_lower: float = _ST.pfa_lower
     ft_stuck_count: int = _ST.stuck_count
     ft_persistence: int = _ST.persistence
+    #: real-sensor tests (estimator_fmu.calibration) of every sensor: NIS calibration after arming
+    #: [s] (-1 = the profile's default: off for "paper", 20 s otherwise; 0 = off) and the
+    #: quantization-aware stuck check (the profile's LSB and noise; False = as if unquantized)
+    nis_calibration_s: float = -1.0
+    quantized_stuck: bool = True
 
     # ------------------------------------------------------------ derived
     @property
@@ -255,7 +260,8 @@ class RunParams:
         """The estimator's every-sensor layer of this run."""
         tests = {sn: SensorTestConfig(enabled=bool(getattr(self, f"monitor_{sn}")), window=self.ft_window,
                                       pfa_upper=self.ft_pfa_upper, pfa_lower=self.ft_pfa_lower,
-                                      stuck_count=self.ft_stuck_count, persistence=self.ft_persistence)
+                                      stuck_count=self.ft_stuck_count, persistence=self.ft_persistence,
+                                      **self._real_sensor_settings())
                  for sn in FT_SENSORS}
         return FaultToleranceConfig(enabled={"auto": None, "on": True, "off": False}[self.fault_tolerance],
                                     gyro=bool(self.monitor_gyro), **tests)
@@ -271,11 +277,17 @@ class RunParams:
         return FilterTuning(Q1=q[0], Q2=q[1], Q3=q[2], Q4=q[3], R1=r[0], R2=r[1], R3=r[2], R4=r[3],
                             gyro_model=self.gyro_model)
 
+    def _real_sensor_settings(self) -> dict:
+        """lsb / calibration_s of the tests (None: the estimator fills them from the profile)."""
+        return {"lsb": None if self.quantized_stuck else 0.0,
+                "calibration_s": None if self.nis_calibration_s == -1.0 else self.nis_calibration_s}
+
     def detector(self) -> DetectorConfig:
         return DetectorConfig(mode=self.detector_mode, window=self.window, pfa_upper=self.pfa_upper,
                               pfa_lower=self.pfa_lower, stuck_count=self.stuck_count,
                               persistence=self.persistence, arming_delay_s=self.arming_delay_s,
-                              rho=self.rho, mu=self.mu, paper_w_source=self.paper_w_source)
+                              rho=self.rho, mu=self.mu, paper_w_source=self.paper_w_source,
+                              **self._real_sensor_settings())
 
     def monitor(self) -> Optional[DetectorConfig]:
         """The passive monitor detector of ``monitor_mode`` (None for "none")."""
@@ -349,6 +361,9 @@ class RunParams:
             est.update({f"window_{sn}": self.ft_window, f"pfa_upper_{sn}": self.ft_pfa_upper,
                         f"pfa_lower_{sn}": self.ft_pfa_lower, f"stuck_count_{sn}": self.ft_stuck_count,
                         f"persistence_{sn}": self.ft_persistence})
+        est.update(noise_profile=self.noise, nis_calibration_s=float(self.nis_calibration_s))
+        if not self.quantized_stuck:
+            est.update(lsb_gyro_rad_s=0.0, lsb_mag_uT=0.0)
         faults = self.fault_configs()
         if not faults:
             faults = (FaultConfig(sensor="none", mode="none"),)
@@ -405,6 +420,8 @@ def check_value(name: str, value: Any, where: str) -> Any:
             raise SpecError(f"{where}: {name} = {value!r}, must be in (0, 0.5)")
         if name in ("pfa_lower", "ft_pfa_lower") and not value < 0.5:
             raise SpecError(f"{where}: {name} = {value!r}, must be in [0, 0.5)")
+        if name == "nis_calibration_s" and not (value >= 0.0 or value == -1.0):
+            raise SpecError(f"{where}: {name} = {value!r}, must be >= 0 s, or -1 (the profile's default)")
     elif kind is bool:
         if not isinstance(value, bool):
             raise SpecError(f"{where}: {name} = {value!r}, expected true or false")
