@@ -131,3 +131,18 @@ def test_a_cache_of_another_user_or_unwritable_is_refused(tmp_path, monkeypatch)
         monkeypatch.setenv("FTCEKF_CACHE_DIR", str(other))
         with pytest.raises(archive.ArchiveError, match="belongs to another user"):
             archive.cache_root()
+
+
+def test_two_builds_at_once_into_one_folder(tmp_path):
+    """Two processes building the same missing FMU into one folder (two `ftcekf run` at once
+    after an update): a lock makes them build one at a time, both succeed, one FMU is left."""
+    import subprocess
+    import sys
+    code = ("import sys; from pathlib import Path; from cosim.fmi.build import build_all; "
+            "print(len(build_all(Path(sys.argv[1]), names=['SMC'])))")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    assert sorted(int(o[0].strip()) for o in outs) == [0, 1]      # the second found it built
+    assert sorted(f.name for f in tmp_path.iterdir() if not f.name.startswith(".")) == ["SMC.fmu"]

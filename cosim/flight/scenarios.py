@@ -50,6 +50,8 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from estimator_fmu.delay import JACOBI_LATENCY_STEPS
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -198,6 +200,10 @@ class Scenario:
             "FTCEKF": {
                 "mode": self.estimator_mode, "q_preset": self.q_preset,
                 "r_preset": self.r_preset, "noise_profile": self.noise_profile,
+                # a Jacobi host delivers every reading JACOBI_LATENCY_STEPS periods late: fused
+                # at its time of validity (estimator_fmu.delay); the exported .ssp carries it
+                **({"latency_imu_steps": JACOBI_LATENCY_STEPS, "latency_gps_steps": JACOBI_LATENCY_STEPS}
+                   if self.algorithm == "jacobi" else {}),
                 "detector_mode": self.detector_mode, "gyro_model": self.gyro_model,
                 "step_size_s": float(self.step_size_s),
             },

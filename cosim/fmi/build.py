@@ -10,6 +10,7 @@ unchanged sources give the same GUID.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import os
@@ -125,7 +126,8 @@ def build_fmu(name: str, out_dir: Path) -> Path:
         old = os.environ.get(env_key)
         os.environ[env_key] = digest
         try:
-            dest = FmuBuilder.build_FMU(script, dest=out_dir / f"{name}.fmu.tmp", project_files=[root])
+            dest = FmuBuilder.build_FMU(script, dest=out_dir / f"{name}.fmu.tmp-{os.getpid()}",
+                                        project_files=[root])
         except Exception as exc:  # pythonfmu raises bare exceptions
             raise BuildError(f"{name}.fmu: pythonfmu build failed: {exc}") from exc
         finally:
@@ -141,7 +143,7 @@ def build_fmu(name: str, out_dir: Path) -> Path:
         final = fmu_path(name, out_dir)
         os.replace(dest, final)  # atomic: never a half-written FMU in place
         try:
-            (out_dir / f"{name}.fmu.tmp").rmdir()   # pythonfmu's (now empty) destination folder
+            (out_dir / f"{name}.fmu.tmp-{os.getpid()}").rmdir()   # pythonfmu's (now empty) destination folder
         except OSError:
             pass
     return final
@@ -150,12 +152,35 @@ def build_fmu(name: str, out_dir: Path) -> Path:
 def build_all(out_dir: Path, names=None, force: bool = False, progress=None) -> list[Path]:
     """Build the named FMUs (default all) that are missing or stale."""
     names = list(FMU_SPECS) if names is None else list(names)
-    built = []
     for n in names:
         if n not in FMU_SPECS:
             raise BuildError(f"unknown FMU {n!r}; known: {', '.join(FMU_SPECS)}")
-        if force or is_stale(n, out_dir):
-            built.append(build_fmu(n, out_dir))
-            if progress:
-                progress(n)
+    built = []
+    if not force and not any(is_stale(n, out_dir) for n in names):
+        return built
+    # two processes (two `ftcekf run` at once after an update) build one at a time: the
+    # second waits for the lock and then finds the FMUs fresh
+    with _build_lock(Path(out_dir)):
+        for n in names:
+            if force or is_stale(n, out_dir):
+                built.append(build_fmu(n, out_dir))
+                if progress:
+                    progress(n)
     return built
+
+
+@contextlib.contextmanager
+def _build_lock(out_dir: Path):
+    """An exclusive lock on ``out_dir/.ftcekf-build.lock`` (POSIX flock; none elsewhere)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    fd = os.open(out_dir / ".ftcekf-build.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)

@@ -157,7 +157,8 @@ def resolve_profile_tests(cfg, sensor: str, noise_profile: str):
                    calibration_s=cal if cfg.calibration_s is None else cfg.calibration_s)
 
 
-def matched_r(profile, body_rate_rms_rad_s: float = MATCHED_BODY_RATE_RMS_RAD_S) -> tuple[float, ...]:
+def matched_r(profile, body_rate_rms_rad_s: float = MATCHED_BODY_RATE_RMS_RAD_S,
+              gps_latency_fused_s: float = 0.0) -> tuple[float, ...]:
     """R1..R4 matched to a sensor profile (``sensors_fmu.models.NoiseProfile``):
     the variance per axis of each reading's error about the model's prediction,
     as the 12-state filter sees it (it has no bias states, so a bias counts as noise).
@@ -171,7 +172,8 @@ def matched_r(profile, body_rate_rms_rad_s: float = MATCHED_BODY_RATE_RMS_RAD_S)
 
     The latency terms: the filter fuses a reading of t - latency as a reading of t, whose
     error is then the motion over the latency (:data:`MATCHED_SPEED_RMS_M_S`,
-    :data:`MATCHED_ACCEL_RMS_M_S2`).  Left out: the rate random walk (K^2 t: 5e-11
+    :data:`MATCHED_ACCEL_RMS_M_S2`); ``gps_latency_fused_s`` [s] of it fused at its time of
+    validity (estimator_fmu.delay) is taken out.  Left out: the rate random walk (K^2 t: 5e-11
     (rad/s)^2 after 200 s in the ``realistic`` profile, against 7.6e-7 of white noise).
     """
     def ms(v):
@@ -180,16 +182,18 @@ def matched_r(profile, body_rate_rms_rad_s: float = MATCHED_BODY_RATE_RMS_RAD_S)
     r1 = p.sigma_mag_uT ** 2 + p.mag_lsb_uT ** 2 / 12.0 + ms(p.mag_offset_uT)
     r2 = (p.sigma_gyro_rad_s ** 2 + p.gyro_lsb_rad_s ** 2 / 12.0 + ms(p.gyro_bias_rad_s)
           + p.gyro_bias_instability_rad_s ** 2 + ms(p.gyro_scale_error) * body_rate_rms_rad_s ** 2)
-    lat = p.gps_latency_s
+    lat = max(0.0, p.gps_latency_s - gps_latency_fused_s)
     r3 = (2.0 * p.sigma_gps_pos_xy_m ** 2 + p.sigma_gps_pos_z_m ** 2) / 3.0 + (MATCHED_SPEED_RMS_M_S * lat) ** 2
     r4 = p.sigma_gps_vel_m_s ** 2 + (MATCHED_ACCEL_RMS_M_S2 * lat) ** 2
     return (r1, r2, r3, r4)
 
 
-def resolve_r(r_preset: str, noise_profile: str, given: dict) -> tuple[tuple[float, ...], str]:
+def resolve_r(r_preset: str, noise_profile: str, given: dict,
+              gps_latency_fused_s: float = 0.0) -> tuple[tuple[float, ...], str]:
     """The R1..R4 a filter flies, and the preset they come from ("table5", "matched", "custom").
 
-    ``given``: the Ri the user set ({"R2": 1e-4, ...}).  With "auto", any given Ri makes
+    ``given``: the Ri the user set ({"R2": 1e-4, ...}); ``gps_latency_fused_s``: the GPS
+    receiver's latency the filter fuses at its time of validity (matched_r).  With "auto", any given Ri makes
     the preset "custom" (the others keep Table 5's values); without, "table5" for the
     ``"paper"`` noise profile and "matched" (:func:`matched_r`) for every other one.  An Ri
     given beside an explicit "table5" or "matched" is refused (ConfigError): it would be
@@ -218,7 +222,7 @@ def resolve_r(r_preset: str, noise_profile: str, given: dict) -> tuple[tuple[flo
             raise ConfigError("noise_profile", f"r_preset = matched needs a named sensor profile "
                                                f"({', '.join(NOISE_PROFILES)}), got {noise_profile!r}; "
                                                "for other sensors set r_preset = custom and R1..R4")
-        return matched_r(NOISE_PROFILES[noise_profile]), preset
+        return matched_r(NOISE_PROFILES[noise_profile], gps_latency_fused_s=gps_latency_fused_s), preset
     return tuple(float(given.get(n, TABLE5_R[i])) for i, n in enumerate(R_NAMES)), preset
 
 

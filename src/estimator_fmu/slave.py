@@ -20,6 +20,7 @@ from sensors_fmu.models import NOISE_PROFILES
 from estimator_fmu.config import (DETECTOR_MODES, GYRO_MODELS, MONITORED_SENSORS, PAPER_W_SOURCES,
                                   PROFILE_CALIBRATION_S, Q_PRESETS, R_NAMES, SCENARIOS, X0_PAPER, ConfigError,
                                   DetectorConfig, FaultToleranceConfig, FilterTuning, SensorTestConfig, resolve_r)
+from estimator_fmu.delay import MAX_LATENCY_STEPS, DelayedFusion
 from estimator_fmu.ftcekf import HANDOVER_REASONS, SENSOR_BITS, FTCEKF as FTCEKFCore
 from estimator_fmu.monitor import FAULT_TESTS
 
@@ -237,6 +238,14 @@ class FTCEKF(ProjectSlave):
                     self.integer(name, "parameter", min=0, start=start, description=f"{words} test: {desc}")
                 else:
                     self.real(name, "parameter", unit=unit, min=0.0, start=start, description=f"{words} test: {desc}")
+        for name, what in (("latency_imu_steps", "magnetometer and gyroscope readings"),
+                           ("latency_gps_steps", "GPS readings")):
+            self.integer(name, "parameter", min=0, max=MAX_LATENCY_STEPS, start=0,
+                         description=f"latency of the {what} [filter periods]: a reading arriving at t was valid "
+                                     "at t - latency x step_size_s and is fused at that time, the filter running "
+                                     "on a horizon delayed by the larger latency and its estimate propagated to "
+                                     "t on the model (estimator_fmu.delay); 0 and 0 = undelayed fusion. A host "
+                                     "that steps every FMU at once (Jacobi) delivers readings one period late: 1")
         self.real("history_s", "parameter", unit="s", min=0.0, max=MAX_HISTORY_S, start=_FT.history_s,
                   description=f"readings and filter states kept for rollback and replay on an exclusion [s], "
                               f"in (0, {MAX_HISTORY_S:g}]")
@@ -266,7 +275,8 @@ class FTCEKF(ProjectSlave):
     # ------------------------------------------------------------------ build
     def _build(self) -> FTCEKFCore:
         # before the core allocates the window and history buffers
-        check_declared(self, ("window", "window_mag", "window_gps_pos", "window_gps_vel", "history_s"))
+        check_declared(self, ("window", "window_mag", "window_gps_pos", "window_gps_vel", "history_s",
+                              "latency_imu_steps", "latency_gps_steps"))
         for name in ("m", "Ix", "Iy", "Iz"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0.0):
@@ -301,7 +311,10 @@ class FTCEKF(ProjectSlave):
             # R1..R4 moved from their start values count as set: resolve_r refuses them beside
             # table5 / matched, FilterTuning checks their values
             given = {n: float(getattr(self, n)) for n in R_NAMES if float(getattr(self, n)) != getattr(_TUNING, n)}
-            r, _r_from = resolve_r(self.r_preset, self.noise_profile, given)
+            # the GPS latency beyond the magnetometer's and gyro's is the receiver's own (in a
+            # Jacobi host both carry the co-simulation's lag on top)
+            fused = max(0, int(self.latency_gps_steps) - int(self.latency_imu_steps)) * float(self.step_size_s)
+            r, _r_from = resolve_r(self.r_preset, self.noise_profile, given, gps_latency_fused_s=fused)
             tuning = FilterTuning(Q1=q[0], Q2=q[1], Q3=q[2], Q4=q[3], R1=r[0], R2=r[1], R3=r[2], R4=r[3],
                                   X0=tuple(float(getattr(self, n + "0_hat")) for n in STATE_NAMES),
                                   P0=float(self.P0), gyro_model=self.gyro_model)
@@ -315,6 +328,12 @@ class FTCEKF(ProjectSlave):
             ft = self._fault_tolerance()
             core = FTCEKFCore(tuning, detector, self.mode, params, fault_tolerance=ft,
                               noise_profile=self.noise_profile)
+            li, lg = int(self.latency_imu_steps), int(self.latency_gps_steps)
+            if li or lg:
+                if li < 0 or lg < 0 or max(li, lg) > MAX_LATENCY_STEPS:
+                    raise SlaveError(f"latency_imu_steps = {li}, latency_gps_steps = {lg}: each must be in "
+                                     f"[0, {MAX_LATENCY_STEPS}]")
+                core = DelayedFusion(core, li, lg)
         except ConfigError as exc:
             var = _FIELD_TO_VARIABLE.get(exc.field, exc.field)
             raise SlaveError(f"{var}: {str(exc).split(': ', 1)[1]}") from exc
