@@ -23,6 +23,7 @@ from controller_fmu.reference import HoverReference, Reference, TABLE3_HELIX
 from controller_fmu.smc import SMCConfig, SMCController
 from estimator_fmu.config import (MONITORED_SENSORS, Q_PRESETS, R_NAMES, DetectorConfig, FaultToleranceConfig,
                                   FilterTuning, resolve_r)
+from estimator_fmu.delay import DelayedFusion
 from estimator_fmu.ftcekf import FTCEKF
 from plant_fmu.airframe import NO_AIRFRAME, Airframe
 from plant_fmu.params import QuadrotorParams, TABLE4
@@ -73,6 +74,9 @@ class LoopConfig:
     x0: tuple = (0.0,) * 12
     n_substeps: int = 2             # plant RK4 sub-steps (PlantConfig)
     airframe: Airframe = NO_AIRFRAME    # the plant's rotor drag, inflow, lift, motor lag (all off)
+    #: latencies [filter periods] the estimator fuses at their time of validity (estimator_fmu.delay)
+    latency_imu_steps: int = 0
+    latency_gps_steps: int = 0
 
 
 def scenario_loop_config(scn, stop_time_s: Optional[float] = None) -> LoopConfig:
@@ -228,6 +232,8 @@ def simulate(cfg: LoopConfig, record: Record | bool = Record.TRACE, record_filte
                               faults=list(cfg.faults), seed=cfg.seed)
         est = FTCEKF(cfg.tuning, cfg.detector, cfg.estimator_mode, cfg.model_params, monitor=cfg.monitor,
                      fault_tolerance=cfg.fault_tolerance, noise_profile=cfg.noise)
+        if cfg.latency_imu_steps or cfg.latency_gps_steps:
+            est = DelayedFusion(est, cfg.latency_imu_steps, cfg.latency_gps_steps)
     wind_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x77696E64]))
     w = cfg.wind
     gust = np.zeros(3)

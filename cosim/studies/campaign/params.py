@@ -188,6 +188,9 @@ class RunParams:
     #: quantization-aware stuck check (the profile's LSB and noise; False = as if unquantized)
     nis_calibration_s: float = -1.0
     quantized_stuck: bool = True
+    #: GPS readings fused at their time of validity this many periods back (estimator_fmu.delay;
+    #: the ``realistic`` receiver's latency is 10); 0 = fused as current readings
+    latency_gps_steps: int = 0
 
     # ------------------------------------------------------------ derived
     @property
@@ -273,7 +276,8 @@ class RunParams:
     def tuning(self) -> FilterTuning:
         q = self.q_values()
         r, _ = resolve_r(self.r_preset, self.noise,
-                         {n: float(getattr(self, n)) for n in R_NAMES if getattr(self, n) is not None})
+                         {n: float(getattr(self, n)) for n in R_NAMES if getattr(self, n) is not None},
+                         gps_latency_fused_s=self.latency_gps_steps * self.step_size_s)
         return FilterTuning(Q1=q[0], Q2=q[1], Q3=q[2], Q4=q[3], R1=r[0], R2=r[1], R3=r[2], R4=r[3],
                             gyro_model=self.gyro_model)
 
@@ -319,7 +323,7 @@ class RunParams:
             faults=self.fault_specs(), reference=self.reference(), truth_params=self.truth_params(),
             model_params=TABLE4, tuning=self.tuning(), detector=self.detector(), monitor=self.monitor(),
             fault_tolerance=self.fault_tolerance_config(),
-            estimator_mode=self.estimator_mode, feedback=self.feedback,
+            estimator_mode=self.estimator_mode, feedback=self.feedback, latency_gps_steps=self.latency_gps_steps,
             wind=WindConfig((float(self.wind_x_m_s), float(self.wind_y_m_s), float(self.wind_z_m_s)),
                             float(self.gust_sigma_m_s), float(self.gust_tau_s)))
 
@@ -361,7 +365,8 @@ class RunParams:
             est.update({f"window_{sn}": self.ft_window, f"pfa_upper_{sn}": self.ft_pfa_upper,
                         f"pfa_lower_{sn}": self.ft_pfa_lower, f"stuck_count_{sn}": self.ft_stuck_count,
                         f"persistence_{sn}": self.ft_persistence})
-        est.update(noise_profile=self.noise, nis_calibration_s=float(self.nis_calibration_s))
+        est.update(noise_profile=self.noise, nis_calibration_s=float(self.nis_calibration_s),
+                   latency_gps_steps=int(self.latency_gps_steps))
         if not self.quantized_stuck:
             est.update(lsb_gyro_rad_s=0.0, lsb_mag_uT=0.0)
         faults = self.fault_configs()
@@ -429,7 +434,7 @@ def check_value(name: str, value: Any, where: str) -> Any:
         if isinstance(value, bool) or not isinstance(value, int):
             raise SpecError(f"{where}: {name} = {value!r}, expected an integer")
         lo = {"seed": 0, "window": 1, "persistence": 1, "stuck_count": 0,
-              "ft_window": 1, "ft_persistence": 1, "ft_stuck_count": 0}[name]
+              "ft_window": 1, "ft_persistence": 1, "ft_stuck_count": 0, "latency_gps_steps": 0}[name]
         if value < lo or (name in ("stuck_count", "ft_stuck_count") and value == 1):
             extra = " (0 disables, else >= 2)" if name.endswith("stuck_count") else ""
             raise SpecError(f"{where}: {name} = {value!r}, must be an integer >= {lo}{extra}")
