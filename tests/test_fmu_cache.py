@@ -145,4 +145,4 @@ def test_two_builds_at_once_into_one_folder(tmp_path):
     outs = [p.communicate(timeout=300) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outs
     assert sorted(int(o[0].strip()) for o in outs) == [0, 1]      # the second found it built
-    assert sorted(f.name for f in tmp_path.iterdir() if not f.name.startswith(".")) == ["SMC.fmu"]
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["SMC.fmu"]

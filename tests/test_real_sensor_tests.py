@@ -192,3 +192,16 @@ def test_slave_parameters_reach_the_tests():
     assert s.core.detector.calibration is None and s.core.detector.stuck_count == 3
     s = make_slave(noise_profile="realistic", nis_calibration_s=0.0, lsb_gyro_rad_s=0.0)
     assert s.core.detector.calibration is None and s.core.detector.stuck_count == 3
+
+
+def test_fine_quantization_uses_the_closed_form_without_big_arrays():
+    """An LSB tiny against the noise (hypothesis found 5e-79 rad/s): the closed form, no array of
+    16 sigma/LSB codes (which ran out of memory); it is the sum's limit."""
+    import resource
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    assert stuck_run_length(0.22, 5e-79, 1e-9) == 2
+    assert stuck_run_length(0.22, 1e-5, 1e-9) == 3
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 20_000      # KiB
+    from estimator_fmu.calibration import run_probability
+    exact = run_probability(50.0, 1.0, 5)           # sigma/LSB = 50: still the sum
+    assert run_probability(50.001, 1.0, 5) == pytest.approx(exact, rel=1e-3)   # the closed form

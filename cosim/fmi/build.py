@@ -171,14 +171,15 @@ def build_all(out_dir: Path, names=None, force: bool = False, progress=None) -> 
 
 @contextlib.contextmanager
 def _build_lock(out_dir: Path):
-    """An exclusive lock on ``out_dir/.ftcekf-build.lock`` (POSIX flock; none elsewhere)."""
+    """An exclusive lock on the folder ``out_dir`` itself (POSIX flock on its descriptor: no
+    lock file is left in it; none elsewhere)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     try:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX
         yield
         return
-    fd = os.open(out_dir / ".ftcekf-build.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    fd = os.open(out_dir, os.O_RDONLY)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         yield

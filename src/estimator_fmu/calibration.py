@@ -75,13 +75,25 @@ def window_thresholds(n: int, pfa_upper: float, pfa_lower: float, a: float = 1.0
     return up, lo
 
 
-def _code_probabilities(noise_std: float, lsb: float, n_offsets: int = 64) -> np.ndarray:
-    """P_j(u) (module docstring): (n_offsets, codes) for offsets u = 0, 1/n_offsets, ... of an LSB."""
+#: Noise-to-LSB ratio above which :func:`run_probability` takes the closed form of the sum
+#: (the codes then sample the normal density finely: sum_j P_j^n = (s sqrt(2 pi))^(1-n) / sqrt(n),
+#: whatever the offset; at s = 60 it is above the sum by 1e-5 relative for n = 2 and 2e-4 for
+#: n = 20: a run length at most one code longer, never shorter).  The sum itself would need
+#: arrays of 16 s codes per offset.
+_FINE_RATIO = 50.0
+
+
+def _run_probability_fn(noise_std: float, lsb: float):
+    """n -> max over the offset u of sum_j P_j(u)^n (module docstring), for lsb > 0 < noise_std."""
     s = noise_std / lsb                               # noise in LSBs
+    if s > _FINE_RATIO:
+        c = s * math.sqrt(2.0 * math.pi)
+        return lambda n: min(1.0, c ** (1 - n) / math.sqrt(n))
     half = int(math.ceil(8.0 * s)) + 2
-    u = np.arange(n_offsets)[:, None] / n_offsets
+    u = np.arange(64)[:, None] / 64.0
     j = np.arange(-half, half + 1)[None, :]
-    return ndtr((j + 0.5 - u) / s) - ndtr((j - 0.5 - u) / s)
+    P = ndtr((j + 0.5 - u) / s) - ndtr((j - 0.5 - u) / s)
+    return lambda n: min(1.0, float(np.max(np.sum(P ** n, axis=1))))
 
 
 def run_probability(noise_std: float, lsb: float, n: int) -> float:
@@ -92,7 +104,7 @@ def run_probability(noise_std: float, lsb: float, n: int) -> float:
         return 0.0
     if noise_std <= 0.0:
         return 1.0
-    return min(float(np.max(np.sum(_code_probabilities(noise_std, lsb) ** n, axis=1))), 1.0)
+    return _run_probability_fn(noise_std, lsb)(n)
 
 
 def repeat_probability(noise_std: float, lsb: float) -> float:
@@ -108,13 +120,13 @@ def stuck_run_length(noise_std: float, lsb: float, stuck_pfa: float, axes: int =
         return 2
     if noise_std <= 0.0:
         return 0
-    P = _code_probabilities(noise_std, lsb)
-    if axes * float(np.max(np.sum(P ** MAX_STUCK_RUN, axis=1))) > stuck_pfa:
+    prob = _run_probability_fn(noise_std, lsb)
+    if axes * prob(MAX_STUCK_RUN) > stuck_pfa:
         return 0
     lo, hi = 1, MAX_STUCK_RUN              # prob(lo) > pfa/axes >= prob(hi): bisect (prob falls with n)
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        if axes * float(np.max(np.sum(P ** mid, axis=1))) <= stuck_pfa:
+        if axes * prob(mid) <= stuck_pfa:
             hi = mid
         else:
             lo = mid
