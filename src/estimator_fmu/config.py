@@ -411,22 +411,9 @@ class SensorTestConfig:
         A declared sensor is re-admitted after passing its test (run against the
         active filter, which does not use it) without a failure for this long [s];
         0 = never re-admit.
-    lsb : float or None
-        Quantization step of the readings [the sensor's unit]; 0 = not quantized; None =
-        the sensor profile's (:func:`resolve_profile_tests`).  With
-        ``lsb`` > 0 the stuck check fails a run of identical codes only as long as a
-        healthy sensor with ``noise_std`` reaches with probability ``stuck_pfa`` per
-        sample (estimator_fmu.calibration): ``stuck_count`` is then a lower bound.
-    noise_std : float or None
-        White noise std of one reading [the sensor's unit] (the stuck check's noise-to-LSB
-        ratio); None = the sensor profile's.
-    stuck_pfa : float
-        Per-sample false-alarm probability of the quantization-aware stuck check, in (0, 0.5).
-    calibration_s : float
-        NIS calibration [s]: the window thresholds are fitted to the NIS measured over
-        this long after arming (estimator_fmu.calibration; the NIS tests arm at its end,
-        the stuck and non-finite checks at arming); 0 = off (plain chi-square quantiles);
-        None = :data:`PROFILE_CALIBRATION_S` for a sensor profile other than "paper", else 0.
+    lsb, noise_std, stuck_pfa, calibration_s
+        The real-sensor settings of the test, as in :class:`DetectorConfig` (the
+        quantization-aware stuck check, the NIS calibration after arming).
     """
 
     enabled: bool = True
