@@ -52,9 +52,28 @@ def rss_mib() -> float:
 
 
 def peak_rss_mib() -> float:
-    """Peak resident set size of this process [MiB] (ru_maxrss is KiB on Linux)."""
+    """Peak resident set size of this process [MiB]: since :func:`reset_peak_rss` where Linux
+    can reset it (VmHWM), else since the start (ru_maxrss, KiB on Linux)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:  # pragma: no cover - not Linux
+        pass
     r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return r / 2**20 if sys.platform == "darwin" else r / 1024.0
+
+
+def reset_peak_rss() -> bool:
+    """Reset this process's peak RSS to its current RSS (Linux: ``5`` into /proc/self/clear_refs),
+    so that :func:`peak_rss_mib` measures what follows, not what an earlier test allocated."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:  # pragma: no cover - not Linux, or not allowed
+        return False
 
 
 def spd_report(P: np.ndarray) -> dict:
@@ -96,6 +115,7 @@ def long_flight(minutes: float = 60.0, marks_min=MARKS_MIN, cfg: LoopConfig | No
     cfg = cfg or LoopConfig(stop_time_s=stop_s, step_size_s=STEP_S)
     original = coreloop.FTCEKF
     coreloop.FTCEKF = _MeasuredFTCEKF
+    reset_peak_rss()                       # the flight's peak, not the process's so far
     rss0 = rss_mib()
     t0 = time.perf_counter()
     try:

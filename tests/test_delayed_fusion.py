@@ -2,6 +2,8 @@
 horizon delayed by the largest latency and fuses each reading at its time of validity."""
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 import pytest
 
@@ -27,21 +29,22 @@ def test_delayed_readings_fused_at_their_time_equal_undelayed_fusion(li, lg):
     n = len(z)
     d = max(li, lg)
     ref, wrapped = FTCEKF(), DelayedFusion(FTCEKF(), li, lg)
-    ref_states = []
+    # the reference one step at a time beside the wrapper, keeping only its last d + 1 states
+    # (a state is ~250 kB: all of them would take hundreds of MB)
+    ref_states = deque(maxlen=d + 1)
     for k in range(1, n):
         m, gy, p, v = _split(z[k])
         ref.step(m, gy, p, v, g[k], u[k], TS)
         ref_states.append(ref.get_state())
-    for k in range(1, n):
         ki, kg = k - li, k - lg                     # validity of what arrives at step k
         m, gy = (_split(z[ki])[:2] if ki >= 1 else ((np.nan,) * 3, (np.nan,) * 3))
         p, v = (_split(z[kg])[2:] if kg >= 1 else ((np.nan,) * 3, (np.nan,) * 3))
         wrapped.step(m, gy, p, v, g[kg] if kg >= 1 else False, u[k], TS)
         if k > d:
-            assert wrapped.core.get_state() == ref_states[k - d - 1], k
+            assert wrapped.core.get_state() == ref_states[0], k      # the reference after k - d steps
     # the fault (gyro zero at 6.0 s, after arming) is declared at the same validity time
     ref_at = FTCEKF()
-    ref_at.set_state(ref_states[n - d - 2])
+    ref_at.set_state(ref_states[0])
     assert wrapped.detection_time_s == ref_at.detection_time_s is not None
     # output = the horizon estimate propagated on the model over the last d inputs
     s = wrapped.core.x_hat.tolist()
