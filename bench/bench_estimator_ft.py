@@ -24,13 +24,15 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 TS = 0.01
-FILES = ("__init__.py", "config.py", "measurement.py", "ekf.py", "detector.py", "ftcekf.py")
 
 
 def load_baseline(rev: str, where: Path):
     pkg = where / "estimator_fmu_base"
     pkg.mkdir()
-    for f in FILES:
+    # every module the estimator had at that revision (monitor.py since the every-sensor layer)
+    files = subprocess.run(["git", "-C", str(ROOT), "ls-tree", "--name-only", f"{rev}:src/estimator_fmu"],
+                           capture_output=True, text=True, check=True).stdout.split()
+    for f in (f for f in files if f.endswith(".py")):
         src = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:src/estimator_fmu/{f}"],
                              capture_output=True, text=True, check=True).stdout
         (pkg / f).write_text(src.replace("estimator_fmu.", "estimator_fmu_base."))
@@ -76,8 +78,8 @@ def main(argv=None) -> int:
     print(f"FTCEKF.step (process CPU time) on {len(rows)} recorded nominal steps; median of {a.repeat} "
           f"interleaved runs (fastest run: baseline {best['old']:.1f} us, this revision {best['new']:.1f} us, "
           f"ratio {best['new'] / best['old']:.3f})")
-    print(f"  baseline {a.baseline} (gyro detector only)      : {med['old']:6.1f} us")
-    print(f"  this revision (every sensor monitored)  : {med['new']:6.1f} us"
+    print(f"  baseline {a.baseline:<12s}              : {med['old']:6.1f} us")
+    print(f"  this revision                         : {med['new']:6.1f} us"
           f"   ratio {statistics.median(ratios):.3f} [{min(ratios):.3f}-{max(ratios):.3f}]")
     print(f"  GPS position zero at half time: baseline {med['old_gps']:6.1f} us, this revision "
           f"{med['new_gps']:6.1f} us (rollback + dead reckoning; baseline does not see it)")

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from itertools import islice
 
 import numpy as np
 
@@ -103,9 +104,9 @@ class DelayedFusion:
             z_pos, z_vel, new = self._gps[-1 - (d - self.latency_gps_steps)]
             core.step(z_mag, z_gyro, z_pos, z_vel, new, self._u[-1 - d], dt)
             self.skipped_names = core.skipped_names
-            us = list(self._u)[len(self._u) - d:]    # the inputs of h + 1 .. n
+            us = islice(self._u, 1, None)            # the inputs of h + 1 .. n (the deque holds d + 1)
         else:
-            us = list(self._u)                       # no reading yet: X0 over every input so far
+            us = self._u                             # no reading yet: X0 over every input so far
             self.skipped_names = ()
         s = core.x_hat.tolist()
         model = core.model

@@ -545,12 +545,16 @@ class FTCEKF:
         S3 += R3
         return nis3_flat(S3.ravel().tolist(), 0, nu, 0)
 
-    def _update_keep(self) -> None:
+    def _keep_mask(self) -> np.ndarray:
+        """1.0 on the 12 measured axes, 0.0 on those of the excluded sensors."""
         keep = np.ones(12)
         for sname in self.excluded:
             o = CHANNEL_OFFSET[sname]
             keep[o:o + 3] = 0.0
-        self._keep = keep
+        return keep
+
+    def _update_keep(self) -> None:
+        self._keep = self._keep_mask()
         self._make_plan()
         self._set_process_noise()
 
@@ -740,11 +744,7 @@ class FTCEKF:
         self.events = [dict(e) for e in d["events"]]
         self._k = int(d["k"])
         self.last_rollback_step = d["rollback"]
-        keep = np.ones(12)
-        for sname in self.excluded:
-            o = CHANNEL_OFFSET[sname]
-            keep[o:o + 3] = 0.0
-        self._keep = keep
+        self._keep = self._keep_mask()
         self._make_plan()
         self.cekf1.set_process_noise(d["q1"])
         if self.cekf2 is not None:

@@ -308,9 +308,9 @@ class FTCEKF(ProjectSlave):
                                      Iz=float(self.Iz)).scaled(drag=drag)
             q = (tuple(float(getattr(self, n)) for n in ("Q1", "Q2", "Q3", "Q4"))
                  if self.q_preset == "custom" else Q_PRESETS[self.q_preset])
-            # R1..R4 moved from their start values count as set: resolve_r refuses them beside
-            # table5 / matched, FilterTuning checks their values
-            given = {n: float(getattr(self, n)) for n in R_NAMES if float(getattr(self, n)) != getattr(_TUNING, n)}
+            # resolve_r counts an Ri as set when it differs from Table 5's (the start value), refuses
+            # it beside table5 / matched; FilterTuning checks the values
+            given = {n: float(getattr(self, n)) for n in R_NAMES}
             # the GPS latency beyond the magnetometer's and gyro's is the receiver's own (in a
             # Jacobi host both carry the co-simulation's lag on top)
             fused = max(0, int(self.latency_gps_steps) - int(self.latency_imu_steps)) * float(self.step_size_s)
