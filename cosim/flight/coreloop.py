@@ -210,6 +210,8 @@ def simulate(cfg: LoopConfig, record: Record | bool = Record.TRACE, record_filte
     fault was declared) and, with a ``cfg.monitor`` detector,
     ``extra["monitor_statistic"]`` (n,), ``extra["monitor_detection_time_s"]``
     and ``extra["monitor_reason"]`` (Monte Carlo campaigns, cosim.studies.campaign);
+    ``extra["x_augmented"]`` (n, n - 12): the active filter's augmented states (None for
+    12 states; ``extra["augmented_blocks"]`` names their blocks, estimator_fmu.states);
     ``extra["sensor_faults"]`` (n, 4) bool, each monitored sensor's latched fault flag per
     row (columns in ``estimator_fmu.config.MONITORED_SENSORS`` order), and
     ``extra["events"]``, the estimator's events (``{"event": "declared" | "cleared" |
@@ -255,9 +257,11 @@ def simulate(cfg: LoopConfig, record: Record | bool = Record.TRACE, record_filte
         flags = np.zeros(rows, bool)
         modes = np.ones(rows, np.int8)
         stats = np.zeros(rows)
-    x1 = x2 = mon = mstats = sflags = None
+    x1 = x2 = mon = mstats = sflags = xa = None
     if mode is Record.FILTERS:
         x1 = np.empty((rows, 12))
+        n_aug = est.layout.n - 12
+        xa = np.empty((rows, n_aug)) if n_aug else None
         x2 = np.empty((rows, 12)) if est.cekf2 is not None else None
         mon = est.monitor
         mstats = np.zeros(rows) if mon is not None else None
@@ -274,9 +278,11 @@ def simulate(cfg: LoopConfig, record: Record | bool = Record.TRACE, record_filte
         st = est.statistic
         stats[i] = st if math.isfinite(st) else 0.0
         if x1 is not None:
-            x1[i] = est.cekf1.x
+            x1[i] = est.cekf1.x[:12]
             if x2 is not None:
-                x2[i] = est.cekf2.x
+                x2[i] = est.cekf2.x[:12]
+            if xa is not None:
+                xa[i] = est.active.x[12:]
             if mon is not None:
                 ms = mon.statistic
                 mstats[i] = ms if math.isfinite(ms) else 0.0
@@ -336,6 +342,8 @@ def simulate(cfg: LoopConfig, record: Record | bool = Record.TRACE, record_filte
     if mode is Record.FILTERS:
         extra["x_cekf1"] = x1[:n]
         extra["x_cekf2"] = cut(x2)
+        extra["x_augmented"] = cut(xa)
+        extra["augmented_blocks"] = est.layout.blocks()
         extra["detector_reason"] = est.detector.reason
         extra["sensor_faults"] = sflags[:n]
         extra["events"] = [dict(e) for e in est.events]

@@ -158,10 +158,13 @@ def resolve_profile_tests(cfg, sensor: str, noise_profile: str):
 
 
 def matched_r(profile, body_rate_rms_rad_s: float = MATCHED_BODY_RATE_RMS_RAD_S,
-              gps_latency_fused_s: float = 0.0) -> tuple[float, ...]:
+              gps_latency_fused_s: float = 0.0, gyro_bias_states: bool = False,
+              mag_bias_states: bool = False) -> tuple[float, ...]:
     """R1..R4 matched to a sensor profile (``sensors_fmu.models.NoiseProfile``):
     the variance per axis of each reading's error about the model's prediction,
-    as the 12-state filter sees it (it has no bias states, so a bias counts as noise).
+    as the filter sees it: without bias states a bias counts as noise; with
+    ``gyro_bias_states`` the gyro's constant bias and bias instability are left out of R2
+    (the filter estimates them), with ``mag_bias_states`` the hard-iron offset out of R1.
 
     * R1 [uT^2] = sigma_mag^2 + LSB^2/12 + mean over the axes of the hard-iron offset^2;
     * R2 [(rad/s)^2] = sigma_gyro^2 + LSB^2/12 + mean of the constant bias^2 + B^2 (bias
@@ -179,9 +182,10 @@ def matched_r(profile, body_rate_rms_rad_s: float = MATCHED_BODY_RATE_RMS_RAD_S,
     def ms(v):
         return sum(float(x) ** 2 for x in v) / len(v)
     p = profile
-    r1 = p.sigma_mag_uT ** 2 + p.mag_lsb_uT ** 2 / 12.0 + ms(p.mag_offset_uT)
-    r2 = (p.sigma_gyro_rad_s ** 2 + p.gyro_lsb_rad_s ** 2 / 12.0 + ms(p.gyro_bias_rad_s)
-          + p.gyro_bias_instability_rad_s ** 2 + ms(p.gyro_scale_error) * body_rate_rms_rad_s ** 2)
+    r1 = p.sigma_mag_uT ** 2 + p.mag_lsb_uT ** 2 / 12.0 + (0.0 if mag_bias_states else ms(p.mag_offset_uT))
+    bias2 = 0.0 if gyro_bias_states else ms(p.gyro_bias_rad_s) + p.gyro_bias_instability_rad_s ** 2
+    r2 = (p.sigma_gyro_rad_s ** 2 + p.gyro_lsb_rad_s ** 2 / 12.0 + bias2
+          + ms(p.gyro_scale_error) * body_rate_rms_rad_s ** 2)
     lat = max(0.0, p.gps_latency_s - gps_latency_fused_s)
     r3 = (2.0 * p.sigma_gps_pos_xy_m ** 2 + p.sigma_gps_pos_z_m ** 2) / 3.0 + (MATCHED_SPEED_RMS_M_S * lat) ** 2
     r4 = p.sigma_gps_vel_m_s ** 2 + (MATCHED_ACCEL_RMS_M_S2 * lat) ** 2
@@ -189,11 +193,13 @@ def matched_r(profile, body_rate_rms_rad_s: float = MATCHED_BODY_RATE_RMS_RAD_S,
 
 
 def resolve_r(r_preset: str, noise_profile: str, given: dict,
-              gps_latency_fused_s: float = 0.0) -> tuple[tuple[float, ...], str]:
+              gps_latency_fused_s: float = 0.0, gyro_bias_states: bool = False,
+              mag_bias_states: bool = False) -> tuple[tuple[float, ...], str]:
     """The R1..R4 a filter flies, and the preset they come from ("table5", "matched", "custom").
 
     ``given``: the Ri the user set ({"R2": 1e-4, ...}); ``gps_latency_fused_s``: the GPS
-    receiver's latency the filter fuses at its time of validity (matched_r).  With "auto", any given Ri makes
+    receiver's latency the filter fuses at its time of validity, ``*_bias_states``: the bias
+    states the filter carries (both passed on to matched_r).  With "auto", any given Ri makes
     the preset "custom" (the others keep Table 5's values); without, "table5" for the
     ``"paper"`` noise profile and "matched" (:func:`matched_r`) for every other one.  An Ri
     given beside an explicit "table5" or "matched" is refused (ConfigError): it would be
@@ -222,8 +228,15 @@ def resolve_r(r_preset: str, noise_profile: str, given: dict,
             raise ConfigError("noise_profile", f"r_preset = matched needs a named sensor profile "
                                                f"({', '.join(NOISE_PROFILES)}), got {noise_profile!r}; "
                                                "for other sensors set r_preset = custom and R1..R4")
-        return matched_r(NOISE_PROFILES[noise_profile], gps_latency_fused_s=gps_latency_fused_s), preset
+        return matched_r(NOISE_PROFILES[noise_profile], gps_latency_fused_s=gps_latency_fused_s,
+                         gyro_bias_states=gyro_bias_states, mag_bias_states=mag_bias_states), preset
     return tuple(float(given.get(n, TABLE5_R[i])) for i, n in enumerate(R_NAMES)), preset
+
+
+#: per-step process noise of the augmented blocks (FilterTuning fields), in StateLayout block order
+AUGMENTED_Q: tuple[str, ...] = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force")
+#: their initial variances
+AUGMENTED_P0: tuple[str, ...] = ("P0_gyro_bias", "P0_mag_bias", "P0_dist_torque", "P0_dist_force")
 
 
 @dataclass(frozen=True)
@@ -247,6 +260,30 @@ class FilterTuning:
     gyro_model : {"body", "euler"}
         "body": the gyro measures body rates omega_B = W(phi, theta) eta_dot
         (physical default); "euler": it measures eta_dot (paper eq. (26)).
+    gyro_bias_states, mag_bias_states, disturbance_states : bool
+        Augmented states (estimator_fmu.states; issue 14), all off in the paper's filter:
+        the gyro bias b_g [rad/s] (a 15-state filter), the magnetometer's hard-iron offset
+        b_m [uT], and unmodelled angular and linear accelerations d_eta [rad/s^2],
+        d_xi [m/s^2].  Each is a random walk with the per-step variance ``Q_*`` and the
+        initial variance ``P0_*`` below (initial estimate 0).
+    Q_gyro_bias, P0_gyro_bias : float
+        [(rad/s)^2] per step, and initially.  Defaults: a 1e-5 rad/s step (0.0014 rad/s
+        over 200 s: the bias instability of a MEMS gyro) and a 3.2e-3 rad/s (0.18 deg/s)
+        sigma, about the ``realistic`` profile's largest bias (0.2 deg/s).  A prior of
+        0.57 deg/s lets the first second's transient from X0 (60 deg of yaw) into the
+        rates and crashed helix flights flown on the estimate.
+    Q_mag_bias, P0_mag_bias : float
+        [uT^2] per step (a 1e-3 uT step), and initially (5 uT sigma: an uncalibrated
+        airframe's hard-iron residual).
+    Q_dist_torque, P0_dist_torque : float
+        [(rad/s^2)^2] per step and initially (d_eta).
+    Q_dist_force, P0_dist_force : float
+        [(m/s^2)^2] per step and initially (d_xi; rotor drag at 2 m/s is about 1 m/s^2).
+    bias_learning_start_s : float
+        [s] the bias states take no correction before this time (their Kalman gain rows
+        are zero): while the attitude converges from X0 (the paper's 60 deg yaw error) the
+        innovations are its error, which a bias state would otherwise absorb, and a
+        hard-iron offset is not separable from the heading until the vehicle moves.
     """
 
     Q1: float = Q_PRESETS["not_optimized"][0]
@@ -260,12 +297,29 @@ class FilterTuning:
     X0: tuple = field(default=X0_PAPER)
     P0: float = 0.1
     gyro_model: str = "body"
+    gyro_bias_states: bool = False
+    mag_bias_states: bool = False
+    disturbance_states: bool = False
+    Q_gyro_bias: float = 1e-10
+    P0_gyro_bias: float = 1e-5
+    Q_mag_bias: float = 1e-6
+    P0_mag_bias: float = 25.0
+    Q_dist_torque: float = 1e-4
+    P0_dist_torque: float = 1.0
+    Q_dist_force: float = 1e-4
+    P0_dist_force: float = 1.0
+    bias_learning_start_s: float = 5.0
 
     def __post_init__(self) -> None:
-        for name in ("Q1", "Q2", "Q3", "Q4"):
+        for name in ("Q1", "Q2", "Q3", "Q4") + AUGMENTED_Q:
             object.__setattr__(self, name, _nonneg(name, getattr(self, name)))
-        for name in ("R1", "R2", "R3", "R4", "P0"):
+        object.__setattr__(self, "bias_learning_start_s", _nonneg("bias_learning_start_s", self.bias_learning_start_s))
+        for name in ("R1", "R2", "R3", "R4", "P0") + AUGMENTED_P0:
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
+        for name in ("gyro_bias_states", "mag_bias_states", "disturbance_states"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ConfigError(name, f"must be True or False, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, bool(getattr(self, name)))
         try:
             x0 = tuple(self.X0)
         except TypeError:
@@ -288,9 +342,26 @@ class FilterTuning:
         kw.update(overrides)
         return cls(**kw)
 
+    def layout(self):
+        """The filters' :class:`~estimator_fmu.states.StateLayout`."""
+        from estimator_fmu.states import StateLayout
+        return StateLayout(self.gyro_bias_states, self.mag_bias_states, self.disturbance_states)
+
+    def _blocks(self, prefix: str) -> list[float]:
+        return [getattr(self, prefix + b) for b in self.layout().blocks()]
+
     def q_diag(self) -> np.ndarray:
-        """Diagonal of Q (eq. (37)), shape (12,), blocks [Q1, Q2, Q3, Q4] x 3."""
-        return np.repeat([self.Q1, self.Q2, self.Q3, self.Q4], 3).astype(float)
+        """Diagonal of Q (eq. (37)), shape (n,), blocks [Q1, Q2, Q3, Q4] x 3, then the
+        augmented blocks' Q_* x 3."""
+        return np.repeat([self.Q1, self.Q2, self.Q3, self.Q4] + self._blocks("Q_"), 3).astype(float)
+
+    def p0(self):
+        """P0 of the filters: the scalar P0 (P0 * I) for the paper's 12 states; with
+        augmented states the (n, n) diagonal [P0 x 12, P0_* x 3 per block]."""
+        extra = self._blocks("P0_")
+        if not extra:
+            return self.P0
+        return np.diag(np.repeat([self.P0] * 4 + extra, 3).astype(float))
 
     def r_by_channel(self) -> dict[str, float]:
         """Measurement variance of each channel: mag, gyro, gps_pos, gps_vel."""

@@ -38,13 +38,15 @@ from scipy.linalg.lapack import dposv
 
 from plant_fmu.dynamics import JAC_COLS, JAC_CONST_COLS, JAC_CONST_ROWS, JAC_ROWS, QuadrotorModel, wrap_angle
 from estimator_fmu.measurement import MeasurementStack
+from estimator_fmu.states import N_BASE, StateLayout
 
-N_X = 12
-_EYE12 = np.eye(N_X)
-_EYE12.flags.writeable = False
-#: flat indices (row * 12 + col) of the state-dependent entries of Phi
-_PHI_FLAT = np.array([i * N_X + j for i, j in zip(JAC_ROWS, JAC_COLS)], dtype=np.intp)
+N_X = N_BASE
 _HALF = np.array(0.5)
+
+
+def _phi_flat(n: int) -> np.ndarray:
+    """Flat indices (row * n + col) of the state-dependent entries of an (n, n) Phi."""
+    return np.array([i * n + j for i, j in zip(JAC_ROWS, JAC_COLS)], dtype=np.intp)
 
 
 def _enc(v: float):
@@ -53,7 +55,16 @@ def _enc(v: float):
 
 
 class CEKF:
-    """12-state CEKF on X = [eta, omega, q, xi] (eq. (31)).
+    """12-state CEKF on X = [eta, omega, q, xi] (eq. (31)), optionally augmented.
+
+    With the stack's :class:`~estimator_fmu.states.StateLayout` augmented, X carries
+    after its 12 paper states the bias states b_g [rad/s], b_m [uT] (random walks, in
+    the measurement models) and the disturbance states d_eta [rad/s^2], d_xi [m/s^2]:
+    constant accelerations over a step on eta_ddot and xi_dot, so that the prediction
+    adds (Ts^2 / 2 d, Ts d) to (angles, rates) and (position, velocity) after the RK4
+    step of the paper's model (exact for the additive term; its coupling through the
+    rest of the dynamics over one step is O(Ts^3) and left out).  ``q_diag``, ``x0``,
+    ``p0`` then have n = layout.n entries (an x0 of 12 is padded with zeros).
 
     Parameters
     ----------
@@ -61,18 +72,19 @@ class CEKF:
         Process model f(X, U) and its Jacobian (eqs. (36), (38)).
     stack : MeasurementStack
         Measurement model of the mode (CEKF1: eq. (39)-(41), CEKF2: (42)-(44)).
-    q_diag : array_like, shape (12,)
-        Diagonal of the per-step process noise Q (eq. (37)) [rad^2, (rad/s)^2, m^2, (m/s)^2].
-    x0 : array_like, shape (12,)
-        Initial estimate X_bar_0 [rad, rad/s, m, m/s].
-    p0 : float or array_like, shape (12, 12)
+    q_diag : array_like, shape (n,)
+        Diagonal of the per-step process noise Q (eq. (37)) [rad^2, (rad/s)^2, m^2, (m/s)^2,
+        then the augmented blocks' units^2].
+    x0 : array_like, shape (n,) or (12,)
+        Initial estimate X_bar_0 [rad, rad/s, m, m/s] (augmented states 0 if omitted).
+    p0 : float or array_like, shape (n, n)
         Initial covariance P_bar_0 (a scalar means p0 * I).
 
     Attributes
     ----------
-    x : ndarray, shape (12,)
+    x : ndarray, shape (n,)
         Current estimate: X_bar (a priori) after :meth:`predict`, X_hat after :meth:`update`.
-    P : ndarray, shape (12, 12)
+    P : ndarray, shape (n, n)
         Its covariance, P_bar or P_hat.
     h : ndarray, shape (m,)
         h(X_bar) of the last :meth:`linearize`.
@@ -90,27 +102,42 @@ class CEKF:
         m = stack.n_rows
         self.model = model
         self.stack = stack
+        self.layout: StateLayout = stack.layout
+        self.n = n = stack.n_x
+        self._aug = n > N_X
+        self._eye = np.eye(n)
+        self._phi_flat = _phi_flat(n)
         self.q_diag = np.array(q_diag, dtype=float)
-        if self.q_diag.shape != (N_X,) or not np.all(np.isfinite(self.q_diag)) or np.any(self.q_diag < 0.0):
-            raise ValueError(f"q_diag: must be 12 finite values >= 0, got {q_diag!r}")
+        if self.q_diag.shape != (n,) or not np.all(np.isfinite(self.q_diag)) or np.any(self.q_diag < 0.0):
+            raise ValueError(f"q_diag: must be {n} finite values >= 0, got {q_diag!r}")
         self.r_diag = stack.r_diag
-        self._Q = np.diag(self.q_diag)        # Q_k (eq. (37)), (12, 12)
+        self._Q = np.diag(self.q_diag)        # Q_k (eq. (37)), (n, n)
         self._R = np.diag(self.r_diag)        # R_k (eq. (40) / (43)), (m, m)
         # x and P share one buffer: one reduction checks both for non-finite values
-        self._xP = np.zeros(N_X + N_X * N_X)
-        self._x = self._xP[:N_X]
-        self._P = self._xP[N_X:].reshape(N_X, N_X)
+        self._xP = np.zeros(n + n * n)
+        self._x = self._xP[:n]
+        self._x12 = self._xP[:N_X]
+        self._P = self._xP[n:].reshape(n, n)
         x0a = np.array(x0, dtype=float)
-        if x0a.shape != (N_X,) or not np.all(np.isfinite(x0a)):
-            raise ValueError(f"x0: must be 12 finite values, got {x0!r}")
+        if x0a.shape == (N_X,) and n > N_X:
+            x0a = np.concatenate([x0a, np.zeros(n - N_X)])
+        if x0a.shape != (n,) or not np.all(np.isfinite(x0a)):
+            raise ValueError(f"x0: must be {n} finite values, got {x0!r}")
         self._x[:] = x0a
         p0 = np.asarray(p0, dtype=float)
-        p0a = p0 * np.eye(N_X) if p0.ndim == 0 else np.array(p0, dtype=float)
-        if p0a.shape != (N_X, N_X) or not np.all(np.isfinite(p0a)):
-            raise ValueError("p0: must be a finite scalar or (12, 12) array")
+        p0a = p0 * np.eye(n) if p0.ndim == 0 else np.array(p0, dtype=float)
+        if p0a.shape != (n, n) or not np.all(np.isfinite(p0a)):
+            raise ValueError(f"p0: must be a finite scalar or ({n}, {n}) array")
         self._P[:] = p0a
         self._ones = np.ones(self._xP.size)
-        self._P_diag = self._xP[N_X::N_X + 1]     # view of diag(P)
+        self._P_diag = self._xP[n::n + 1]     # view of diag(P)
+        self._d_eta = self.layout.offset("dist_torque")
+        self._d_xi = self.layout.offset("dist_force")
+        #: None, or (n,) 1.0 / 0.0 per state: the states with 0.0 take no correction from
+        #: the updates (their gain rows are zeroed; the Joseph form keeps P right for that
+        #: gain): how :class:`~estimator_fmu.ftcekf.FTCEKF` holds the bias states while the
+        #: attitude converges from X0 (FilterTuning.bias_learning_start_s)
+        self.learn_mask: np.ndarray | None = None
         self.healthy = True
         self.update_ok = True       # False if S was not positive definite at the last update
         # measurement buffers
@@ -119,32 +146,40 @@ class CEKF:
         self._mask_col = self.mask[:, None]   # (m, 1) view for masking the rows of H
         self.h = np.zeros(m)
         self.nu = np.zeros(m)
-        self._H_full = stack.new_jacobian()   # dh/dX with constant entries, (m, 12)
+        self._H_full = stack.new_jacobian()   # dh/dX with constant entries, (m, n)
         self._H_fullT = self._H_full.T
-        self._H_masked = np.zeros((m, N_X))   # H with skipped rows zeroed, eq. (39)/(42)
+        self._H_masked = np.zeros((m, n))     # H with skipped rows zeroed, eq. (39)/(42)
         self._H_maskedT = self._H_masked.T
         self.H = self._H_masked               # effective H of the last linearize (one of the two)
         self.S = np.zeros((m, m))
-        self._HP = np.zeros((m, N_X))
-        self._KR = np.zeros((N_X, m))
-        self._dx = np.zeros(N_X)
-        # 12 x 12 work arrays
-        self._Phi = np.zeros((N_X, N_X))
+        self._HP = np.zeros((m, n))
+        self._KR = np.zeros((n, m))
+        self._dx = np.zeros(n)
+        # n x n work arrays
+        self._Phi = np.zeros((n, n))
         self._PhiT = self._Phi.T
         self._phi_dt: float | None = None      # Ts for which the constant entries of Phi are set
-        self._A = np.zeros((N_X, N_X))
+        self._A = np.zeros((n, n))
         self._AT = self._A.T
         self._PT = self._P.T
-        self._T = np.zeros((N_X, N_X))
-        self._T2 = np.zeros((N_X, N_X))
+        self._T = np.zeros((n, n))
+        self._T2 = np.zeros((n, n))
         self._linearized = False
 
     def _set_phi_constants(self, dt_s: float) -> None:
-        """Phi = Ts J + I with J's constant entries (its state-dependent ones are put each step)."""
-        J = np.zeros((N_X, N_X))
+        """Phi = Ts J + I with J's constant entries (its state-dependent ones are put each step);
+        with disturbance states, their constant coupling blocks (Ts^2 / 2, Ts); bias and
+        disturbance states are random walks (identity)."""
+        n = self.n
+        J = np.zeros((n, n))
         J[JAC_CONST_ROWS, JAC_CONST_COLS] = self.model.jacobian_constants()
         np.multiply(J, dt_s, out=self._Phi)
-        np.add(self._Phi, _EYE12, out=self._Phi)
+        np.add(self._Phi, self._eye, out=self._Phi)
+        for d, rows in ((self._d_eta, 0), (self._d_xi, 6)):
+            if d is not None:
+                for i in range(3):
+                    self._Phi[rows + i, d + i] = 0.5 * dt_s * dt_s     # angle / position
+                    self._Phi[rows + 3 + i, d + i] = dt_s              # rate / velocity
         self._phi_dt = dt_s
 
     # ------------------------------------------------------------------ predict
@@ -157,7 +192,7 @@ class CEKF:
         if not self.healthy:
             return
         u1, u2, u3, u4 = float(u[0]), float(u[1]), float(u[2]), float(u[3])
-        x = self._x
+        x = self._x12
         s = x.tolist()
         model = self.model
         Phi = self._Phi
@@ -167,12 +202,14 @@ class CEKF:
             ob = model.omega_bar(u1, u2, u3, u4)
             # eq. (38): Phi_k = I + Ts df/dX evaluated at X_hat_k (before x is overwritten);
             # only the state-dependent entries change: Phi_ij = Ts J_ij (+ 1 on the diagonal)
-            Phi.put(_PHI_FLAT, model.jacobian_entries(s[0], s[1], s[2], s[3], s[4], s[5], u1, ob, dt_s, 1.0))
+            Phi.put(self._phi_flat, model.jacobian_entries(s[0], s[1], s[2], s[3], s[4], s[5], u1, ob, dt_s, 1.0))
             # eq. (36): X_bar_{k+1} = f(X_hat_k, U_k), one RK4 step of the plant model over Ts
             s = model.rk4_tuple(s, (u1, u2, u3, u4), dt_s, 1)
         except (ValueError, OverflowError):     # math.cos(inf) etc.: the estimate has diverged
             self.healthy = False
             return
+        if self._d_xi is not None:
+            s = self._disturb(list(s), dt_s)
         x[:] = s
         if not -math.pi <= s[2] < math.pi:    # wrap psi only when it leaves [-pi, pi): no round-off otherwise
             x[2] = wrap_angle(s[2])
@@ -186,6 +223,19 @@ class CEKF:
         self._linearized = False
         if not math.isfinite(float(np.dot(self._xP, self._ones))):     # _check_health()
             self.healthy = False
+
+    def _disturb(self, s: list, dt_s: float) -> list:
+        """The disturbance states' constant accelerations over the step, added to the RK4
+        result ``s`` (12 floats): (Ts^2 / 2 d, Ts d) on (eta, eta_dot) and (q, xi)."""
+        xs = self._x.tolist()
+        h2 = 0.5 * dt_s * dt_s
+        for d, r in ((self._d_eta, 0), (self._d_xi, 6)):
+            if d is not None:
+                for i in range(3):
+                    a = xs[d + i]
+                    s[r + i] += h2 * a
+                    s[r + 3 + i] += dt_s * a
+        return s
 
     # ------------------------------------------------------------------ update
     def linearize(self, z_full: np.ndarray, valid_full: np.ndarray, all_valid: bool = False) -> None:
@@ -244,6 +294,8 @@ class CEKF:
             self.update_ok = False
             self._check_health()
             return False
+        if self.learn_mask is not None:
+            np.multiply(KT, self.learn_mask, KT)    # held states: zero gain rows
         K = KT.T
         # eq. (34): X_hat = X_bar + K_k (Z_k - H_k X_bar)  (EKF: the innovation uses h(X_bar))
         np.dot(K, self.nu, self._dx)
@@ -259,7 +311,7 @@ class CEKF:
         # congruences, symmetric PSD by construction for any K.
         A = self._A
         np.dot(K, self.H, A)
-        np.subtract(_EYE12, A, A)
+        np.subtract(self._eye, A, A)
         P = self._P
         np.dot(A, P, self._T)
         np.dot(self._T, self._AT, P)
@@ -277,7 +329,7 @@ class CEKF:
     # ------------------------------------------------------------------ helpers
     @property
     def x(self) -> np.ndarray:
-        """Current estimate, shape (12,) (a view of the filter's buffer; assigning copies in place)."""
+        """Current estimate, shape (n,) (a view of the filter's buffer; assigning copies in place)."""
         return self._x
 
     @x.setter
@@ -286,7 +338,7 @@ class CEKF:
 
     @property
     def P(self) -> np.ndarray:
-        """Its covariance, shape (12, 12) (a view of the filter's buffer; assigning copies in place)."""
+        """Its covariance, shape (n, n) (a view of the filter's buffer; assigning copies in place)."""
         return self._P
 
     @P.setter
@@ -294,17 +346,17 @@ class CEKF:
         self._P[...] = value
 
     def set_process_noise(self, q_diag) -> None:
-        """Replace the diagonal of Q (eq. (37)), shape (12,) [rad^2, (rad/s)^2, m^2, (m/s)^2]
+        """Replace the diagonal of Q (eq. (37)), shape (n,) [rad^2, (rad/s)^2, m^2, (m/s)^2, ...]
         (the fault-tolerance layer inflates it while dead-reckoning)."""
         q = np.array(q_diag, dtype=float)
-        if q.shape != (N_X,) or not np.all(np.isfinite(q)) or np.any(q < 0.0):
-            raise ValueError(f"q_diag: must be 12 finite values >= 0, got {q_diag!r}")
+        if q.shape != (self.n,) or not np.all(np.isfinite(q)) or np.any(q < 0.0):
+            raise ValueError(f"q_diag: must be {self.n} finite values >= 0, got {q_diag!r}")
         self.q_diag = q
         self._Q[...] = np.diag(q)
 
     @property
     def buffer(self) -> np.ndarray:
-        """x and P in one flat buffer, shape (156,) (a view; for snapshots)."""
+        """x and P in one flat buffer, shape (n + n^2,) (156 for 12 states; a view; for snapshots)."""
         return self._xP
 
     def copy_from(self, other: "CEKF") -> None:
@@ -327,7 +379,7 @@ class CEKF:
 
     @property
     def sigma(self) -> np.ndarray:
-        """Standard deviations sqrt(diag P), shape (12,) [rad, rad/s, m, m/s]."""
+        """Standard deviations sqrt(diag P), shape (n,) [rad, rad/s, m, m/s, ...]."""
         return np.sqrt(np.maximum(self._P_diag, 0.0))
 
     # ------------------------------------------------------------------ state
@@ -342,8 +394,9 @@ class CEKF:
         """Restore :meth:`get_state`'s result."""
         x = np.array([float(v) for v in state["x"]])
         P = np.array([[float(v) for v in row] for row in state["P"]])
-        if x.shape != (N_X,) or P.shape != (N_X, N_X):
-            raise ValueError(f"CEKF state: x must be (12,), P (12, 12); got {x.shape}, {P.shape}")
+        n = self.n
+        if x.shape != (n,) or P.shape != (n, n):
+            raise ValueError(f"CEKF state: x must be ({n},), P ({n}, {n}); got {x.shape}, {P.shape}")
         self._x[:] = x
         self._P[:] = P
         self.healthy = bool(state["healthy"])

@@ -116,10 +116,12 @@ class FTCEKF:
         q = tuning.q_diag()
         m_e = tuple(float(v) for v in np.asarray(m_earth_uT, dtype=float))
         self._m_e = m_e
-        self.cekf1 = CEKF(self.model, MeasurementStack(CEKF1_CHANNELS, r, tuning.gyro_model, m_e),
-                          q, tuning.X0, tuning.P0)
-        self.cekf2 = (CEKF(self.model, MeasurementStack(CEKF2_CHANNELS, r, tuning.gyro_model, m_e),
-                           q, tuning.X0, tuning.P0) if scenario == "ftcekf" else None)
+        self.layout = lay = tuning.layout()
+        p0 = tuning.p0()
+        self.cekf1 = CEKF(self.model, MeasurementStack(CEKF1_CHANNELS, r, tuning.gyro_model, m_e, lay),
+                          q, tuning.X0, p0)
+        self.cekf2 = (CEKF(self.model, MeasurementStack(CEKF2_CHANNELS, r, tuning.gyro_model, m_e, lay),
+                           q, tuning.X0, p0) if scenario == "ftcekf" else None)
         if not isinstance(detector, DetectorConfig):
             raise ValueError(f"detector must be a DetectorConfig, got {type(detector).__name__}")
         self.noise_profile = str(noise_profile)
@@ -136,12 +138,13 @@ class FTCEKF:
         self._zv = np.zeros(24)
         self._z = self._zv[:12]
         self._valid = self._zv[12:]
-        # read-only views of each filter's estimate (the filters update x in place)
+        # read-only views of each filter's estimate of the 12 paper states (the filters
+        # update x in place; augmented states are in :meth:`augmented_estimate`)
         self._x_views = []
         for f in (self.cekf1, self.cekf2):
             v = None
             if f is not None:
-                v = f.x.view()
+                v = f.x[:N_X]
                 v.flags.writeable = False
             self._x_views.append(v)
         self._n_steps = 0          # filter periods since the time base
@@ -149,6 +152,17 @@ class FTCEKF:
         self._dt_s: float | None = None
         self.active_mode = 1
         self.skipped: tuple[bool, ...] = (False,) * 12
+        # bias states held until bias_learning_start_s (FilterTuning)
+        self._hold_until_s: float | None = None
+        hold = np.ones(lay.n)
+        for b in ("gyro_bias", "mag_bias"):
+            o = lay.offset(b)
+            if o is not None:
+                hold[o:o + 3] = 0.0
+        if hold.min() == 0.0 and tuning.bias_learning_start_s > 0.0:
+            self._hold_until_s = tuning.bias_learning_start_s
+            self._hold_mask = hold
+            self._set_hold(True)
         self._init_fault_tolerance(fault_tolerance, detector, r, m_e)
 
     # ------------------------------------------------------------------ fault tolerance (set-up)
@@ -176,13 +190,14 @@ class FTCEKF:
         self._enabled = {s: getattr(ft, s).enabled for s in _NON_GYRO}
         self._gyro_on = ft.gyro
         # one-sensor measurement stacks: the NIS of a sensor a filter does not use
-        self._single = {s: MeasurementStack((s,), r, self.tuning.gyro_model, m_e) for s in MONITORED_SENSORS}
+        self._single = {s: MeasurementStack((s,), r, self.tuning.gyro_model, m_e, self.layout)
+                        for s in MONITORED_SENSORS}
         # per sensor: h (3,), H (3, 12), H^T (a view of the same buffer) and R as a 3x3 diagonal
         self._single_buf = {}
         for s in MONITORED_SENSORS:
             H3 = self._single[s].new_jacobian()
             self._single_buf[s] = (np.zeros(3), H3, H3.T, np.diag(self._single[s].r_diag))
-        self._HP3 = np.zeros((3, N_X))
+        self._HP3 = np.zeros((3, self.layout.n))
         self._S3 = np.zeros((3, 3))
         # flat indices into S of the upper triangle of each 3x3 sensor block, per filter
         self._blk = {}
@@ -235,8 +250,9 @@ class FTCEKF:
         self._ur: list = [None] * n        # (u, dt, n_predict) of each stored step
         ns = n // ft.snapshot_every + 2
         self._snap_n = ns
-        self._snA = np.zeros((ns, N_X + N_X * N_X))
-        self._snB = np.zeros((ns, N_X + N_X * N_X))
+        nb = self.cekf1.buffer.size
+        self._snA = np.zeros((ns, nb))
+        self._snB = np.zeros((ns, nb))
         self._snk = [-1] * ns              # step of each snapshot (-1: empty)
         self._snf: list = [None] * ns      # health flags of each snapshot
         self._snapshot(0)
@@ -251,6 +267,11 @@ class FTCEKF:
             fl[2], fl[3] = f2.healthy, f2.update_ok
         self._snk[j] = k
         self._snf[j] = fl
+
+    def _set_hold(self, on: bool) -> None:
+        for f in (self.cekf1, self.cekf2):
+            if f is not None:
+                f.learn_mask = self._hold_mask if on else None
 
     # ------------------------------------------------------------------ info
     @property
@@ -270,8 +291,19 @@ class FTCEKF:
 
     @property
     def sigma(self) -> np.ndarray:
-        """sqrt(diag P) of the active filter, shape (12,) [rad, rad/s, m, m/s]."""
-        return self.active.sigma
+        """sqrt(diag P) of the active filter's 12 paper states, shape (12,) [rad, rad/s, m, m/s]."""
+        return self.active.sigma[:N_X]
+
+    def augmented_estimate(self) -> dict:
+        """The active filter's augmented states by block (estimator_fmu.states.BLOCKS):
+        ``{block: (3 estimates, 3 sigmas)}`` in the block's unit; empty for 12 states."""
+        f = self.active
+        x, sd = f.x.tolist(), f.sigma.tolist()
+        out = {}
+        for b in self.layout.blocks():
+            o = self.layout.offset(b)
+            out[b] = (x[o:o + 3], sd[o:o + 3])
+        return out
 
     @property
     def fault_flag(self) -> bool:
@@ -407,6 +439,9 @@ class FTCEKF:
                 f2.predict(u_t, dt)
         self._n_steps += int(n_predict)
         t_k = self.time_s
+        if self._hold_until_s is not None and t_k >= self._hold_until_s:
+            self._hold_until_s = None           # the bias states learn from now on
+            self._set_hold(False)
 
         z, valid = self._z, self._valid
         self.skipped = screen_measurements(z_mag, z_gyro, z_gps_pos, z_gps_vel, gps_new, z, valid)
@@ -630,6 +665,7 @@ class FTCEKF:
             f1 = self.cekf1
             self._scratch = CEKF(self.model, f1.stack, f1.q_diag, f1.x, 1.0)
         f = self._scratch
+        f.learn_mask = self.cekf1.learn_mask
         boff = self._blk["A"][1]
         idx = self._blk["A"][0]
         soff = f.stack.offset
@@ -718,6 +754,7 @@ class FTCEKF:
             "active_mode": self.active_mode,
             "skipped": list(self.skipped),
             "ft": self._ft_state(),
+            "hold_until_s": self._hold_until_s,
         }
 
     def _ft_state(self) -> dict:
@@ -798,6 +835,12 @@ class FTCEKF:
             self._t_base_s = float(state["t_base_s"])
             self._dt_s = None if state["dt_s"] is None else float(state["dt_s"])
             self._set_ft_state(state["ft"])
+            hold = state.get("hold_until_s")
+            if hold is not None and not hasattr(self, "_hold_mask"):
+                raise ValueError("estimator state: bias states held, but this estimator has none")
+            self._hold_until_s = None if hold is None else float(hold)
+            if hasattr(self, "_hold_mask"):
+                self._set_hold(hold is not None)
         except (KeyError, TypeError) as exc:
             raise ValueError(f"malformed estimator state: {exc!r}") from exc
         self.active_mode = mode

@@ -55,6 +55,7 @@ import numpy as np
 
 from plant_fmu.dynamics import euler_rates_to_body_rates, rotation_body_to_earth
 from sensors_fmu.models import MAG_FIELD_EARTH_UT, gyroscope_floats, magnetometer_floats
+from estimator_fmu.states import PAPER_LAYOUT, StateLayout
 
 #: Measurement channels, in the CEKF1 stacking order of eq. (41).
 CHANNELS: tuple[str, ...] = ("mag", "gyro", "gps_pos", "gps_vel")
@@ -284,6 +285,10 @@ class MeasurementStack:
         Gyroscope model (see module docstring).
     m_earth_uT : array_like, shape (3,)
         Earth-frame magnetic field [uT].
+    layout : StateLayout
+        The filter's states (estimator_fmu.states).  With bias states the readings are
+        modelled as z_gyro = W eta_dot + b_g and z_mag = R^T m_E + b_m, and H has an
+        identity block in the bias columns; the default is the paper's 12 states.
 
     Attributes
     ----------
@@ -298,7 +303,7 @@ class MeasurementStack:
     """
 
     def __init__(self, channels=CEKF1_CHANNELS, r_by_channel=None, gyro_model: str = "body",
-                 m_earth_uT=MAG_FIELD_EARTH_UT) -> None:
+                 m_earth_uT=MAG_FIELD_EARTH_UT, layout: StateLayout = PAPER_LAYOUT) -> None:
         channels = tuple(channels)
         if not channels or len(set(channels)) != len(channels) or any(c not in CHANNELS for c in channels):
             raise ValueError(f"channels: must be distinct entries of {CHANNELS}, got {channels!r}")
@@ -315,6 +320,8 @@ class MeasurementStack:
             raise ValueError(f"m_earth_uT: must be 3 finite values [uT], got {m_earth_uT!r}")
         self.channels = channels
         self.gyro_model = gyro_model
+        self.layout = layout
+        self.n_x = nx = layout.n
         self.n_rows = 3 * len(channels)
         self.offset = {c: 3 * i for i, c in enumerate(channels)}
         self.r_diag = np.repeat([float(r_by_channel[c]) for c in channels], 3)
@@ -323,6 +330,10 @@ class MeasurementStack:
         self._body = gyro_model == "body"
         self._i_mag = self.offset.get("mag")
         self._i_gyro = self.offset.get("gyro")
+        # bias states this stack's readings depend on (None: not modelled / not in the stack)
+        self._bg = layout.offset("gyro_bias") if self._i_gyro is not None else None
+        self._bm = layout.offset("mag_bias") if self._i_mag is not None else None
+        self._augmented = layout.augmented
         # hot path: h is picked from the full 12-vector (mag, gyro, gps_pos, gps_vel) ...
         fi = self.full_index.tolist()
         self._identity = fi == list(range(12))
@@ -332,17 +343,18 @@ class MeasurementStack:
         idx = []
         if self._i_mag is not None:
             i = self._i_mag
-            idx += [(i + r) * 12 + c for r, c in _MAG_ENTRIES]
+            idx += [(i + r) * nx + c for r, c in _MAG_ENTRIES]
         if self._i_gyro is not None and self._body:
             i = self._i_gyro
-            idx += [(i + r) * 12 + c for r, c in _GYRO_ENTRIES]
+            idx += [(i + r) * nx + c for r, c in _GYRO_ENTRIES]
         self._H_idx = np.array(idx, dtype=np.intp)
 
     def new_jacobian(self) -> np.ndarray:
-        """A (m, 12) H with the constant entries set (GPS identity blocks, the
-        constant entries of the magnetometer and body-gyro rows, and the gyro
-        identity block of the "euler" model); :meth:`evaluate` fills the rest."""
-        H = np.zeros((self.n_rows, 12))
+        """A (m, n_x) H with the constant entries set (GPS identity blocks, the
+        constant entries of the magnetometer and body-gyro rows, the gyro
+        identity block of the "euler" model and the identity blocks of the bias
+        states); :meth:`evaluate` fills the rest."""
+        H = np.zeros((self.n_rows, self.n_x))
         for c in ("gps_pos", "gps_vel"):
             if c in self.offset:
                 i, j = self.offset[c], 6 if c == "gps_pos" else 9
@@ -353,15 +365,25 @@ class MeasurementStack:
                 H[i, 3] = 1.0                                    # d g1 / d phi_dot
             else:
                 H[i:i + 3, 3:6] = np.eye(3)                      # eq. (26)
+        if self._bg is not None:
+            i = self._i_gyro
+            H[i:i + 3, self._bg:self._bg + 3] = np.eye(3)        # d z_gyro / d b_g
+        if self._bm is not None:
+            i = self._i_mag
+            H[i:i + 3, self._bm:self._bm + 3] = np.eye(3)        # d z_mag / d b_m
         return H
 
     def evaluate(self, x: np.ndarray, h_out: np.ndarray, H_out: np.ndarray) -> None:
-        """Fill h(X) (m,) and the state-dependent entries of H = dh/dX (m, 12) in place.
+        """Fill h(X) (m,) and the state-dependent entries of H = dh/dX (m, n_x) in place.
 
         ``H_out`` must come from :meth:`new_jacobian` (its constant entries are
         not rewritten).
         """
-        phi, theta, psi, p, q, r, px, py, pz, vx, vy, vz = x.tolist()
+        if self._augmented:
+            xs = x.tolist()
+            phi, theta, psi, p, q, r, px, py, pz, vx, vy, vz = xs[:12]
+        else:
+            phi, theta, psi, p, q, r, px, py, pz, vx, vy, vz = x.tolist()
         cf, sf = math.cos(phi), math.sin(phi)
         ct, st = math.cos(theta), math.sin(theta)
         if self._i_mag is not None:
@@ -399,6 +421,12 @@ class MeasurementStack:
         else:
             g1 = g2 = g3 = 0.0
             Hgyro = _NO_VALUES
+        if self._bm is not None:                  # z_mag = R^T m_E + b_m
+            j = self._bm
+            m1, m2, m3 = m1 + xs[j], m2 + xs[j + 1], m3 + xs[j + 2]
+        if self._bg is not None:                  # z_gyro = W eta_dot + b_g
+            j = self._bg
+            g1, g2, g3 = g1 + xs[j], g2 + xs[j + 1], g3 + xs[j + 2]
         # h in the full order, eqs. (24), (26)-(28); picked into this stack's rows
         h_full = (m1, m2, m3, g1, g2, g3, px, py, pz, vx, vy, vz)
         h_out[:] = h_full if self._identity else self._pick_h(h_full)

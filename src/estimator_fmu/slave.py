@@ -23,6 +23,7 @@ from estimator_fmu.config import (DETECTOR_MODES, GYRO_MODELS, MONITORED_SENSORS
 from estimator_fmu.delay import MAX_LATENCY_STEPS, DelayedFusion
 from estimator_fmu.ftcekf import HANDOVER_REASONS, SENSOR_BITS, FTCEKF as FTCEKFCore
 from estimator_fmu.monitor import FAULT_TESTS
+from estimator_fmu.states import BLOCKS
 
 _Q_CHOICES = tuple(Q_PRESETS) + ("custom",)
 #: upper bound on the detector window [samples] (its buffer is allocated at initialization)
@@ -39,6 +40,25 @@ def _auto(v) -> float | None:
     v = float(v)
     return None if v == -1.0 else v
 _HAT_NAMES = tuple(n + "_hat" for n in STATE_NAMES)
+#: augmented states (estimator_fmu.states): block -> (output names, unit, words); 0 when the block is off
+_AUG_OUT = {
+    "gyro_bias": (("gyro_bias_x_hat", "gyro_bias_y_hat", "gyro_bias_z_hat"), "rad/s", "gyroscope bias b_g"),
+    "mag_bias": (("mag_bias_x_hat", "mag_bias_y_hat", "mag_bias_z_hat"), "uT", "magnetometer hard-iron offset b_m"),
+    "dist_torque": (("dist_phi_ddot_hat", "dist_theta_ddot_hat", "dist_psi_ddot_hat"), "rad/s2",
+                    "unmodelled angular acceleration d_eta"),
+    "dist_force": (("dist_ax_hat", "dist_ay_hat", "dist_az_hat"), "m/s2",
+                   "unmodelled acceleration d_xi (earth frame)"),
+}
+#: FMU parameters of the augmented states: (switch, [(Q name, P0 name, unit, words)])
+_AUG_PARAMS = (
+    ("gyro_bias_states", "gyro bias states b_g (a 15-state filter with the 12 of the paper)",
+     (("Q_gyro_bias", "P0_gyro_bias", "rad2/s2", "gyro bias"),)),
+    ("mag_bias_states", "magnetometer hard-iron offset states b_m",
+     (("Q_mag_bias", "P0_mag_bias", "uT2", "magnetometer offset"),)),
+    ("disturbance_states", "disturbance states: unmodelled angular (d_eta) and linear (d_xi) accelerations",
+     (("Q_dist_torque", "P0_dist_torque", "rad2/s4", "angular-acceleration disturbance"),
+      ("Q_dist_force", "P0_dist_force", "m2/s4", "acceleration disturbance"))),
+)
 _SIGMA_NAMES = tuple("sigma_" + n for n in STATE_NAMES)
 _DETECTOR = DetectorConfig()
 _FT = FaultToleranceConfig()
@@ -149,6 +169,11 @@ class FTCEKF(ProjectSlave):
                      description=f"sensors the output filter uses, sum of {_BITS_TABLE}")
         self.integer("handover_reason", "output", start=0, min=0, max=len(HANDOVER_REASONS) - 1,
                      description=f"why active_mode last changed: {_HANDOVER_TABLE}")
+        for block in BLOCKS:
+            names, unit, words = _AUG_OUT[block]
+            for axis, name in zip("xyz", names):
+                self.real(name, "output", unit=unit,
+                          description=f"estimated {words}, {axis} (active filter; 0 when its states are off)")
         # ------------------------------------------------------------ parameters
         self.string("mode", "parameter", start="ftcekf",
                     description="scenario: cekf1 (CEKF1 only, no switching) or ftcekf (switch to CEKF2)")
@@ -173,6 +198,17 @@ class FTCEKF(ProjectSlave):
                                   f"custom, or auto with an Ri set; start: Table 5), > 0")
         self.real("P0", "parameter", min=0.0, start=_TUNING.P0,
                   description="initial covariance P0 * I(12) (variance in each state's unit squared), > 0")
+        self.real("bias_learning_start_s", "parameter", unit="s", min=0.0, start=_TUNING.bias_learning_start_s,
+                  description="the bias states (gyro_bias_states, mag_bias_states) take no correction before "
+                              "this time [s]: the attitude converges from X0 first")
+        for switch, words, blocks in _AUG_PARAMS:
+            self.boolean(switch, "parameter", start=False,
+                         description=f"augment both filters with {words} (estimator_fmu.states); off in the paper")
+            for qn, pn, unit, what in blocks:
+                self.real(qn, "parameter", unit=unit, min=0.0, start=getattr(_TUNING, qn),
+                          description=f"{what}: random-walk variance per filter period, >= 0 (with {switch})")
+                self.real(pn, "parameter", unit=unit, min=0.0, start=getattr(_TUNING, pn),
+                          description=f"{what}: initial variance (initial estimate 0), > 0 (with {switch})")
         for i, (name, unit, desc) in enumerate(zip(STATE_NAMES, STATE_UNITS, STATE_DESCRIPTIONS)):
             lim = 0.5 * math.pi if i < 2 else None
             self.real(name + "0_hat", "parameter", unit=unit, start=X0_PAPER[i],
@@ -314,10 +350,17 @@ class FTCEKF(ProjectSlave):
             # the GPS latency beyond the magnetometer's and gyro's is the receiver's own (in a
             # Jacobi host both carry the co-simulation's lag on top)
             fused = max(0, int(self.latency_gps_steps) - int(self.latency_imu_steps)) * float(self.step_size_s)
-            r, _r_from = resolve_r(self.r_preset, self.noise_profile, given, gps_latency_fused_s=fused)
+            r, _r_from = resolve_r(self.r_preset, self.noise_profile, given, gps_latency_fused_s=fused,
+                                   gyro_bias_states=bool(self.gyro_bias_states),
+                                   mag_bias_states=bool(self.mag_bias_states))
+            aug = {"bias_learning_start_s": float(self.bias_learning_start_s)}
+            for switch, _words, blocks in _AUG_PARAMS:
+                aug[switch] = bool(getattr(self, switch))
+                for qn, pn, _unit, _what in blocks:
+                    aug[qn], aug[pn] = float(getattr(self, qn)), float(getattr(self, pn))
             tuning = FilterTuning(Q1=q[0], Q2=q[1], Q3=q[2], Q4=q[3], R1=r[0], R2=r[1], R3=r[2], R4=r[3],
                                   X0=tuple(float(getattr(self, n + "0_hat")) for n in STATE_NAMES),
-                                  P0=float(self.P0), gyro_model=self.gyro_model)
+                                  P0=float(self.P0), gyro_model=self.gyro_model, **aug)
             detector = DetectorConfig(mode=self.detector_mode, window=int(self.window),
                                       pfa_upper=float(self.pfa_upper), pfa_lower=float(self.pfa_lower),
                                       stuck_count=int(self.stuck_count), persistence=int(self.persistence),
@@ -399,6 +442,9 @@ class FTCEKF(ProjectSlave):
         d.update(zip(_FT_OUT_NAMES, core.sensor_outputs()))
         self.active_sensors = core.active_sensors
         self.handover_reason = int(core.handover_reason)
+        if core.layout.augmented:
+            for block, (x, _sd) in core.augmented_estimate().items():
+                d.update(zip(_AUG_OUT[block][0], x))
 
     # ------------------------------------------------------------------ step
     def on_step(self, t_s: float, h_s: float) -> bool:

@@ -18,7 +18,7 @@ from typing import Any, Optional
 import numpy as np
 
 from controller_fmu.reference import HelixReference, HoverReference, RefSample, TABLE3_HELIX
-from estimator_fmu.config import (DETECTOR_MODES, GYRO_MODELS, PAPER_W_SOURCES, Q_PRESETS, R_NAMES, R_PRESETS,
+from estimator_fmu.config import (AUGMENTED_Q, DETECTOR_MODES, GYRO_MODELS, PAPER_W_SOURCES, Q_PRESETS, R_NAMES, R_PRESETS,
                                   SCENARIOS, DetectorConfig, FaultToleranceConfig, FilterTuning, SensorTestConfig,
                                   resolve_r)
 from plant_fmu.params import TABLE4
@@ -191,6 +191,17 @@ class RunParams:
     #: GPS readings fused at their time of validity this many periods back (estimator_fmu.delay;
     #: the ``realistic`` receiver's latency is 10); 0 = fused as current readings
     latency_gps_steps: int = 0
+    #: augmented filter states (estimator_fmu.states): gyro bias, magnetometer hard-iron offset,
+    #: unmodelled angular / linear accelerations; their random-walk variances per step (None =
+    #: FilterTuning's defaults) and the time before which the bias states are held [s]
+    gyro_bias_states: bool = False
+    mag_bias_states: bool = False
+    disturbance_states: bool = False
+    Q_gyro_bias: Optional[float] = None
+    Q_mag_bias: Optional[float] = None
+    Q_dist_torque: Optional[float] = None
+    Q_dist_force: Optional[float] = None
+    bias_learning_start_s: Optional[float] = None
 
     # ------------------------------------------------------------ derived
     @property
@@ -277,9 +288,13 @@ class RunParams:
         q = self.q_values()
         r, _ = resolve_r(self.r_preset, self.noise,
                          {n: float(getattr(self, n)) for n in R_NAMES if getattr(self, n) is not None},
-                         gps_latency_fused_s=self.latency_gps_steps * self.step_size_s)
+                         gps_latency_fused_s=self.latency_gps_steps * self.step_size_s,
+                         gyro_bias_states=self.gyro_bias_states, mag_bias_states=self.mag_bias_states)
+        aug = {n: float(getattr(self, n)) for n in _AUG_OPTIONAL if getattr(self, n) is not None}
         return FilterTuning(Q1=q[0], Q2=q[1], Q3=q[2], Q4=q[3], R1=r[0], R2=r[1], R3=r[2], R4=r[3],
-                            gyro_model=self.gyro_model)
+                            gyro_model=self.gyro_model, gyro_bias_states=self.gyro_bias_states,
+                            mag_bias_states=self.mag_bias_states, disturbance_states=self.disturbance_states,
+                            **aug)
 
     def _real_sensor_settings(self) -> dict:
         """lsb / calibration_s of the tests (None: the estimator fills them from the profile)."""
@@ -369,6 +384,10 @@ class RunParams:
                    latency_gps_steps=int(self.latency_gps_steps))
         if not self.quantized_stuck:
             est.update(lsb_gyro_rad_s=0.0, lsb_mag_uT=0.0)
+        if tun.layout().augmented:
+            est.update(gyro_bias_states=tun.gyro_bias_states, mag_bias_states=tun.mag_bias_states,
+                       disturbance_states=tun.disturbance_states, bias_learning_start_s=tun.bias_learning_start_s,
+                       **{n: getattr(tun, n) for n in AUGMENTED_Q})
         faults = self.fault_configs()
         if not faults:
             faults = (FaultConfig(sensor="none", mode="none"),)
@@ -384,6 +403,8 @@ class RunParams:
         return asdict(self)
 
 
+#: RunParams fields whose None means FilterTuning's default
+_AUG_OPTIONAL = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "bias_learning_start_s")
 PARAM_FIELDS = {f.name: f for f in fields(RunParams)}
 _DEFAULTS = RunParams()
 _CHOICES: dict[str, tuple] = {
@@ -395,13 +416,14 @@ _CHOICES: dict[str, tuple] = {
 }
 _POSITIVE = {"duration_s", "step_size_s", "mass_factor", "inertia_factor", "gust_tau_s",
              "Q1", "Q2", "Q3", "Q4", "R1", "R2", "R3", "R4", "mu", "rho"}
-_NONNEG = {"stop_after_fault_s", "gps_rate_hz", "fault_time_s", "fault2_time_s", "drag_factor", "gust_sigma_m_s",
+_NONNEG = {"Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "bias_learning_start_s",
+           "stop_after_fault_s", "gps_rate_hz", "fault_time_s", "fault2_time_s", "drag_factor", "gust_sigma_m_s",
            "arming_delay_s", "helix_radius_m", "line_speed_m_s", "pfa_lower", "ft_pfa_lower"}
 
 
 def param_kind(name: str) -> type:
     d = getattr(_DEFAULTS, name)
-    if name in ("Q1", "Q2", "Q3", "Q4", "R1", "R2", "R3", "R4"):
+    if name in ("Q1", "Q2", "Q3", "Q4", "R1", "R2", "R3", "R4") + _AUG_OPTIONAL:
         return float
     return type(d)
 

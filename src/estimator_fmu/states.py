@@ -1,0 +1,60 @@
+"""State layout of a CEKF: the paper's 12 states and the optional augmented ones.
+
+X = [eta (3), eta_dot (3), q (3), xi (3)] (eq. (31)) is the paper's state.  Issue 14
+adds optional blocks, appended in this order when switched on:
+
+* ``gyro_bias``: b_g [rad/s], the gyroscope's bias, z_gyro = W eta_dot + b_g + v
+  (a random walk: constant over a step, Phi block = I);
+* ``mag_bias``: b_m [uT], the magnetometer's hard-iron offset, z_mag = R^T m_E + b_m + v
+  (random walk);
+* ``disturbance``: d_eta [rad/s^2], an unmodelled angular acceleration on eta_ddot, and
+  d_xi [m/s^2], an unmodelled acceleration (force / mass, earth frame) on xi_dot: the
+  forces and torques eqs. (1)-(4) lack (rotor drag, wind, a mass error) as random walks.
+
+With every block off the layout is the paper's and the filter takes its 12-state path,
+bit for bit.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+N_BASE = 12
+#: names of the augmented blocks, in the order they are appended
+BLOCKS: tuple[str, ...] = ("gyro_bias", "mag_bias", "dist_torque", "dist_force")
+#: unit of each augmented block's states (FMU variable names carry it)
+BLOCK_UNITS: dict[str, str] = {"gyro_bias": "rad/s", "mag_bias": "uT", "dist_torque": "rad/s2",
+                               "dist_force": "m/s2"}
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Which augmented blocks a filter carries (all off: the paper's 12 states)."""
+
+    gyro_bias: bool = False
+    mag_bias: bool = False
+    disturbance: bool = False
+
+    def blocks(self) -> tuple[str, ...]:
+        """The augmented blocks switched on, in state order."""
+        on = {"gyro_bias": self.gyro_bias, "mag_bias": self.mag_bias,
+              "dist_torque": self.disturbance, "dist_force": self.disturbance}
+        return tuple(b for b in BLOCKS if on[b])
+
+    @property
+    def n(self) -> int:
+        """Number of states (12 + 3 per block)."""
+        return N_BASE + 3 * len(self.blocks())
+
+    @property
+    def augmented(self) -> bool:
+        return self.n > N_BASE
+
+    def offset(self, block: str) -> int | None:
+        """First state index of ``block``, None when it is off."""
+        for i, b in enumerate(self.blocks()):
+            if b == block:
+                return N_BASE + 3 * i
+        return None
+
+
+PAPER_LAYOUT = StateLayout()
