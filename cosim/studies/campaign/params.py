@@ -21,6 +21,7 @@ from controller_fmu.reference import HelixReference, HoverReference, RefSample, 
 from estimator_fmu.config import (DETECTOR_MODES, GYRO_MODELS, PAPER_W_SOURCES, Q_PRESETS, R_NAMES, R_PRESETS,
                                   SCENARIOS, DetectorConfig, FaultToleranceConfig, FilterTuning, SensorTestConfig,
                                   resolve_r)
+from plant_fmu.airframe import NO_AIRFRAME, RECOMMENDED, Airframe
 from plant_fmu.params import TABLE4
 from sensors_fmu.faults import AXES, FAULT_MODES, SENSORS, FaultSpec
 from sensors_fmu.models import NOISE_PROFILES
@@ -44,6 +45,11 @@ _FT = FaultToleranceConfig()
 _ST = SensorTestConfig()
 #: the sensors the ``ft_*`` thresholds apply to (the gyro's are the detector's keys)
 FT_SENSORS = ("mag", "gps_pos", "gps_vel")
+#: airframe presets of the true plant (docs/airframe.md): "off" = the paper's plant (every
+#: effect 0), "recommended" = plant_fmu.airframe.RECOMMENDED
+AIRFRAME_PRESETS = ("off", "recommended")
+#: the Airframe coefficients a run can set over its preset (-1 = the preset's value)
+AIRFRAME_OVERRIDES = ("rotor_drag_kd", "inflow_kz", "rotor_radius_m", "tau_motor_s")
 
 
 @dataclass(frozen=True)
@@ -95,6 +101,12 @@ class RunParams:
     Model mismatch: the PLANT flies ``TABLE4.scaled(mass_factor, inertia_factor,
     drag_factor)`` while the estimator and the controller keep Table 4 (what
     they believe), i.e. a factor 1.1 is a vehicle 10 % heavier than its model.
+    ``airframe`` adds the true plant's rotor drag, induced inflow, translational lift and
+    motor lag (:meth:`airframe_config`, docs/airframe.md): a preset ("off", "recommended")
+    and the coefficients ``rotor_drag_kd``, ``inflow_kz`` [kg/rad], ``rotor_radius_m`` [m],
+    ``tau_motor_s`` [s] over it (-1 = the preset's); ``drag_factor`` scales every
+    velocity-proportional drag of the plant: Table 4's Kfa*, Kfd* and the airframe's
+    rotor_drag_kd and inflow_kz.
     Q1..Q4 = None take the ``q_preset`` values; R1..R4 are resolved from ``r_preset``,
     ``noise`` and the Ri given (not None) as FTCEKF.fmu resolves them
     (:func:`estimator_fmu.config.resolve_r`: auto = Table 5 for the paper profile,
@@ -191,6 +203,14 @@ class RunParams:
     #: GPS readings fused at their time of validity this many periods back (estimator_fmu.delay;
     #: the ``realistic`` receiver's latency is 10); 0 = fused as current readings
     latency_gps_steps: int = 0
+    #: the true plant's airframe effects (docs/airframe.md): "off" (the paper's plant) or
+    #: "recommended" (plant_fmu.airframe.RECOMMENDED); the four coefficients below override the
+    #: preset's value when >= 0 (-1 = the preset's; 0 = that effect off)
+    airframe: str = "off"
+    rotor_drag_kd: float = -1.0      # kg/rad, rotor drag per rotor per (rad/s) per (m/s)
+    inflow_kz: float = -1.0          # kg/rad, axial induced inflow per rotor per (rad/s) per (m/s)
+    rotor_radius_m: float = -1.0     # m, rotor radius of the translational lift
+    tau_motor_s: float = -1.0        # s, first-order motor lag time constant
 
     # ------------------------------------------------------------ derived
     @property
@@ -313,6 +333,19 @@ class RunParams:
     def truth_params(self):
         return TABLE4.scaled(mass=self.mass_factor, inertia=self.inertia_factor, drag=self.drag_factor)
 
+    def airframe_config(self) -> Airframe:
+        """The true plant's :class:`plant_fmu.airframe.Airframe`: the ``airframe`` preset, the
+        coefficients given (>= 0) over it, rotor_drag_kd and inflow_kz times ``drag_factor``
+        (the same mismatch factor as Table 4's drag).  "off" without overrides: NO_AIRFRAME."""
+        base = RECOMMENDED if self.airframe == "recommended" else {}
+        vals = {n: float(base.get(n, 0.0) if getattr(self, n) == -1.0 else getattr(self, n))
+                for n in AIRFRAME_OVERRIDES}
+        if not any(vals.values()):
+            return NO_AIRFRAME
+        vals["rotor_drag_kd"] *= self.drag_factor
+        vals["inflow_kz"] *= self.drag_factor
+        return replace(NO_AIRFRAME, **vals)
+
     def loop_config(self):
         """The :class:`cosim.flight.coreloop.LoopConfig` of this run (validates every value)."""
         from cosim.flight.coreloop import LoopConfig, WindConfig
@@ -324,6 +357,7 @@ class RunParams:
             model_params=TABLE4, tuning=self.tuning(), detector=self.detector(), monitor=self.monitor(),
             fault_tolerance=self.fault_tolerance_config(),
             estimator_mode=self.estimator_mode, feedback=self.feedback, latency_gps_steps=self.latency_gps_steps,
+            airframe=self.airframe_config(),
             wind=WindConfig((float(self.wind_x_m_s), float(self.wind_y_m_s), float(self.wind_z_m_s)),
                             float(self.gust_sigma_m_s), float(self.gust_tau_s)))
 
@@ -345,6 +379,9 @@ class RunParams:
         truth = self.truth_params()
         quad = {f.name: float(getattr(truth, f.name)) for f in fields(truth)}
         quad.update(wind_x=float(self.wind_x_m_s), wind_y=float(self.wind_y_m_s), wind_z=float(self.wind_z_m_s))
+        af = self.airframe_config()
+        if af.active:                  # Quadrotor.fmu's parameters carry the Airframe field names
+            quad.update({f.name: float(getattr(af, f.name)) for f in fields(af)})
         smc = {"psi_d_rad": float(self.psi_d_rad)}
         if self.trajectory == "helix":
             smc.update(helix_radius=float(self.helix_radius_m), helix_omega=float(self.helix_omega_rad_s),
@@ -392,6 +429,7 @@ _CHOICES: dict[str, tuple] = {
     "fault2_sensor": FAULT_SENSORS, "fault2_mode": FAULT_MODES, "fault_tolerance": FT_MODES,
     "feedback": FEEDBACKS, "q_preset": tuple(Q_PRESETS), "r_preset": R_PRESETS, "detector_mode": DETECTOR_MODES,
     "paper_w_source": PAPER_W_SOURCES, "monitor_mode": ("none",) + tuple(DETECTOR_MODES),
+    "airframe": AIRFRAME_PRESETS,
 }
 _POSITIVE = {"duration_s", "step_size_s", "mass_factor", "inertia_factor", "gust_tau_s",
              "Q1", "Q2", "Q3", "Q4", "R1", "R2", "R3", "R4", "mu", "rho"}
@@ -427,6 +465,9 @@ def check_value(name: str, value: Any, where: str) -> Any:
             raise SpecError(f"{where}: {name} = {value!r}, must be in [0, 0.5)")
         if name == "nis_calibration_s" and not (value >= 0.0 or value == -1.0):
             raise SpecError(f"{where}: {name} = {value!r}, must be >= 0 s, or -1 (the profile's default)")
+        if name in AIRFRAME_OVERRIDES and not (value >= 0.0 or value == -1.0):
+            raise SpecError(f"{where}: {name} = {value!r}, must be >= 0 (0 = that effect off), "
+                            "or -1 (the airframe preset's value)")
     elif kind is bool:
         if not isinstance(value, bool):
             raise SpecError(f"{where}: {name} = {value!r}, expected true or false")
@@ -450,8 +491,18 @@ def check_value(name: str, value: Any, where: str) -> Any:
 
 
 
+#: keys added after campaign folders were first written, left out of the hash while at their
+#: default: a run of a folder that predates them is the same run (airframe off), so the folder
+#: still resumes and --verify-fmu still compares its records.  to_dict keeps every key.
+_HASH_OMIT_AT_DEFAULT = ("airframe",) + AIRFRAME_OVERRIDES
+
+
 def params_hash(p: RunParams) -> str:
-    raw = json.dumps(p.to_dict(), sort_keys=True, allow_nan=False).encode()
+    d = p.to_dict()
+    for k in _HASH_OMIT_AT_DEFAULT:
+        if d[k] == getattr(_DEFAULTS, k):
+            del d[k]
+    raw = json.dumps(d, sort_keys=True, allow_nan=False).encode()
     return hashlib.sha256(raw).hexdigest()[:16]
 
 

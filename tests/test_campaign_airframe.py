@@ -1,0 +1,132 @@
+"""Campaign runs with the true plant's airframe effects (RunParams.airframe and its coefficients,
+docs/airframe.md): validation, hashing and old folders, what the plant flies, FMU cross-check."""
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from cosim.flight.coreloop import simulate
+from cosim.studies.campaign.params import AIRFRAME_OVERRIDES, make_params, params_hash
+from cosim.studies.campaign.runner import execute, verify_fmu
+from cosim.studies.campaign.spec import SpecError, parse_spec
+from cosim.studies.campaign.store import load_columns
+from plant_fmu.airframe import NO_AIRFRAME, RECOMMENDED, Airframe
+
+AF_KEYS = ("airframe",) + AIRFRAME_OVERRIDES
+SHORT = {"duration_s": 5.0, "fault_time_s": 4.0, "wind_x_m_s": 1.0}
+
+
+def _old_style(d: dict) -> dict:
+    """A run's parameters as a campaign folder written before the airframe keys stores them."""
+    return {k: v for k, v in d.items() if k not in AF_KEYS}
+
+
+def _old_hash(d: dict) -> str:
+    """params_hash as it was before the airframe keys: every key of the stored parameters."""
+    return hashlib.sha256(json.dumps(d, sort_keys=True, allow_nan=False).encode()).hexdigest()[:16]
+
+
+def test_airframe_config_presets_overrides_and_drag_factor():
+    assert make_params({}).airframe_config() is NO_AIRFRAME
+    assert make_params({"airframe": "recommended"}).airframe_config() == Airframe(**RECOMMENDED)
+    # one coefficient over "off": that effect alone
+    assert make_params({"tau_motor_s": 0.01}).airframe_config() == Airframe(tau_motor_s=0.01)
+    # 0 over "recommended": that effect off, the others the preset's
+    a = make_params({"airframe": "recommended", "tau_motor_s": 0.0, "rotor_radius_m": 0.12}).airframe_config()
+    assert a == Airframe(**{**RECOMMENDED, "tau_motor_s": 0.0, "rotor_radius_m": 0.12})
+    # drag_factor: Table 4's drag and the rotor drag / inflow, not the lift radius nor the lag
+    p = make_params({"airframe": "recommended", "drag_factor": 1.1})
+    a = p.airframe_config()
+    assert a.rotor_drag_kd == RECOMMENDED["rotor_drag_kd"] * 1.1 and a.inflow_kz == RECOMMENDED["inflow_kz"] * 1.1
+    assert a.rotor_radius_m == RECOMMENDED["rotor_radius_m"] and a.tau_motor_s == RECOMMENDED["tau_motor_s"]
+    assert p.truth_params().Kfdx == pytest.approx(1.1 * make_params({}).truth_params().Kfdx)
+    assert p.loop_config().airframe == a
+    # the FMU path: Quadrotor.fmu's parameters of the same names; none while off
+    quad = p.scenario().fmu_parameters()["Quadrotor"]
+    assert {k: quad[k] for k in RECOMMENDED} == {k: getattr(a, k) for k in RECOMMENDED}
+    assert not set(RECOMMENDED) & set(make_params({}).scenario().fmu_parameters()["Quadrotor"])
+
+
+@pytest.mark.parametrize("fixed, words", [
+    ({"airframe": "on"}, ["fixed", "airframe = 'on'", "off, recommended"]),
+    ({"airframe": True}, ["airframe", "expected a string"]),
+    ({"rotor_drag_kd": -0.5}, ["rotor_drag_kd = -0.5", ">= 0", "-1"]),
+    ({"tau_motor_s": "fast"}, ["tau_motor_s", "expected a finite number"]),
+    ({"inflow_kz": float("inf")}, ["inflow_kz", "finite"]),
+])
+def test_bad_airframe_values_name_the_key(fixed, words):
+    with pytest.raises(SpecError) as exc:
+        parse_spec({"fixed": fixed})
+    for w in words:
+        assert w in str(exc.value), (w, str(exc.value))
+    with pytest.raises(SpecError, match="random.rotor_radius_m"):
+        parse_spec({"random": {"rotor_radius_m": {"uniform": [-2.0, -1.5]}}}).expand(1)
+
+
+def test_round_trip_and_hash():
+    p = make_params({"airframe": "recommended", "rotor_drag_kd": 2e-4, "tau_motor_s": 0.0, "drag_factor": 0.95})
+    d = p.to_dict()
+    assert {k: d[k] for k in AF_KEYS} == {"airframe": "recommended", "rotor_drag_kd": 2e-4, "inflow_kz": -1.0,
+                                          "rotor_radius_m": -1.0, "tau_motor_s": 0.0}
+    q = make_params(json.loads(json.dumps(d)))
+    assert q == p and params_hash(q) == params_hash(p)
+    # every airframe key enters the hash once it is set
+    hashes = {params_hash(make_params({k: v})) for k, v in
+              [("airframe", "recommended"), ("rotor_drag_kd", 1e-4), ("inflow_kz", 1e-4),
+               ("rotor_radius_m", 0.1), ("tau_motor_s", 0.01), ("rotor_drag_kd", 0.0)]}
+    assert len(hashes) == 6 and params_hash(make_params({})) not in hashes
+    # at their defaults they are not in it: the hash of a run stored before the keys existed
+    off = make_params({"noise": "realistic", "mass_factor": 1.05})
+    assert set(AF_KEYS) <= set(off.to_dict())
+    assert params_hash(off) == _old_hash(_old_style(off.to_dict()))
+    assert make_params(_old_style(off.to_dict())) == off
+
+
+def test_off_is_the_paper_plant_and_recommended_changes_the_truth():
+    base = make_params({**SHORT, "drag_factor": 1.1, "mass_factor": 1.05})
+    ref = simulate(replace(base.loop_config(), airframe=NO_AIRFRAME))
+    for p in (make_params(_old_style(base.to_dict())),
+              make_params({**SHORT, "drag_factor": 1.1, "mass_factor": 1.05, "airframe": "off",
+                           **{k: 0.0 for k in AIRFRAME_OVERRIDES}})):
+        r = simulate(p.loop_config())
+        assert np.array_equal(r.x_true, ref.x_true) and np.array_equal(r.x_hat, ref.x_hat)
+    on = simulate(make_params({**SHORT, "drag_factor": 1.1, "mass_factor": 1.05,
+                               "airframe": "recommended"}).loop_config())
+    assert on.completed and ref.completed
+    dv = np.abs(on.x_true[:, 9:12] - ref.x_true[:, 9:12]).max()
+    assert dv > 0.05, dv                      # m/s: the rotor drag, lift and lag move the vehicle
+
+
+def test_old_folder_without_the_keys_resumes_and_loads(tmp_path):
+    raw = {"campaign": {"name": "old", "runs": 1, "seed": 2},
+           "fixed": {"duration_s": 4.0, "fault_time_s": 3.0}, "grid": {"fault_mode": ["none", "zero"]}}
+    spec = parse_spec(raw)
+    execute(spec, tmp_path, workers=1, progress=False, echo=lambda s: None)
+    for f in (tmp_path / "runs").glob("*.json"):             # as written before the airframe keys
+        rec = json.loads(f.read_text())
+        rec["params"] = _old_style(rec["params"])
+        rec["params_hash"] = _old_hash(rec["params"])
+        f.write_text(json.dumps(rec))
+    said = []
+    execute(spec, tmp_path, workers=1, progress=False, resume=True, echo=said.append)
+    assert any("(2 already on disk, 0 to fly)" in s for s in said), said
+    cols = load_columns(tmp_path)
+    assert len(cols["run_id"]) == 2 and "airframe" not in cols
+
+
+@pytest.mark.fmu
+def test_verify_fmu_bit_identical_with_the_airframe_on(tmp_path, fmu_dir):
+    raw = {"campaign": {"name": "af", "runs": 1, "seed": 4},
+           "fixed": {"duration_s": 5.0, "fault_time_s": 4.0, "wind_x_m_s": 1.0, "airframe": "recommended",
+                     "rotor_radius_m": 0.12, "drag_factor": 1.05, "mass_factor": 1.03}}
+    spec = parse_spec(raw)
+    execute(spec, tmp_path, workers=1, progress=False, echo=lambda s: None)
+    v = verify_fmu(spec, tmp_path, 1, fmu_dir, echo=lambda s: None)
+    (e,) = v["runs"]
+    assert e["fmu_completed"] and e["core_completed"]
+    assert e["arrays_bit_identical"] and e["metrics_differing"] == {} and e["campaign_record_differing"] == {}
+    assert v["all_identical"]
