@@ -205,3 +205,88 @@ def test_fine_quantization_uses_the_closed_form_without_big_arrays():
     from estimator_fmu.calibration import run_probability
     exact = run_probability(50.0, 1.0, 5)           # sigma/LSB = 50: still the sum
     assert run_probability(50.001, 1.0, 5) == pytest.approx(exact, rel=1e-3)   # the closed form
+
+
+def test_zero_mean_nis_has_at_most_three_degrees_of_freedom_per_sample():
+    """The bound the calibration's cap rests on: for e ~ N(0, C) and any S, NIS = e^T S^-1 e has
+    2 mean^2 / variance <= 3 (here from the eigenvalues of S^-1 C, and by Monte Carlo)."""
+    rng = np.random.default_rng(21)
+    for _ in range(20):
+        A, B = rng.standard_normal((3, 3)), rng.standard_normal((3, 3))
+        C, S = A @ A.T + 1e-3 * np.eye(3), B @ B.T + 1e-3 * np.eye(3)
+        lam = np.linalg.eigvals(np.linalg.solve(S, C)).real
+        assert 2 * lam.sum() ** 2 / (2 * (lam ** 2).sum()) <= 3.0 + 1e-9
+    e = rng.multivariate_normal(np.zeros(3), C, 200_000)
+    nis = np.einsum("ij,jk,ik->i", e, np.linalg.inv(S), e)
+    assert 2 * nis.mean() ** 2 / nis.var() <= 3.0 * 1.02
+
+
+def _biased_nis(rng, n, bias, noise=0.4):
+    """NIS = |b + e|^2 with S = I: a bias of ``bias`` per axis and white noise ``noise`` (the
+    realistic hover's gps_vel: mean ~45, variance ~30, from a filter's velocity error)."""
+    return np.sum((bias + noise * rng.standard_normal((n, 3))) ** 2, axis=1)
+
+
+def test_a_calibrated_bias_is_not_taken_for_a_noise_free_constant():
+    """A bias in the innovation (NIS mean 45, variance ~30: 2 m^2 / v ~ 130 > 3) calibrates to
+    at most 3 degrees of freedom per sample, and a drift of the bias by 20 % (its NIS mean by
+    44 %) then passes; before the cap the calibrated model had k1 ~ 130, a threshold 12 % above
+    the mean, and the drift failed the test within the window."""
+    rng = np.random.default_rng(4)
+    cal = NisCalibration(0.0, 20.0)
+    for i, v in enumerate(_biased_nis(rng, 100, 3.87)):
+        cal.add(i * 0.2, float(v))
+    m, v, _ = cal.moments()
+    assert m == pytest.approx(45.0, rel=0.1) and 2 * m * m / v > 50      # the bias's signature
+    a, k1 = cal.scale()
+    assert k1 == 3.0 and a * k1 == pytest.approx(m)
+    cfg = SensorTestConfig(calibration_s=20.0)
+    mon = SensorMonitor("gps_vel", cfg, 5.0)
+    t, codes = 0.0, []
+    for v in _biased_nis(rng, 150, 3.87):                                  # 5 s + the 20 s calibration
+        mon.step(t, [t, t, t], float(v))
+        t += 0.2
+    for v in _biased_nis(rng, 500, 1.2 * 3.87):                            # the bias drifts by 20 %
+        codes.append(mon.step(t, [t, t, t], float(v)))
+        t += 0.2
+    assert mon.calibration.done and not mon.fault and 1 not in codes
+    # and a fault the size of the calibrated NIS level still fails: the mean tripled
+    for v in _biased_nis(rng, 60, math.sqrt(3) * 3.87):
+        mon.step(t, [t, t, t], float(v))
+        t += 0.2
+    assert mon.fault and mon.test_code == 1
+
+
+def test_profile_gives_the_gyro_its_range_as_saturation():
+    real = NOISE_PROFILES["realistic"]
+    assert resolve_profile_tests(DetectorConfig(), "gyro", "realistic").saturation == real.gyro_range_rad_s > 0
+    assert resolve_profile_tests(DetectorConfig(), "gyro", "paper").saturation == 0.0
+    assert resolve_profile_tests(SensorTestConfig(), "mag", "realistic").saturation == 0.0
+    assert resolve_profile_tests(DetectorConfig(saturation=1.0), "gyro", "realistic").saturation == 1.0
+
+
+def test_a_gyro_at_its_range_is_not_stuck_but_a_stuck_one_still_is():
+    """A rate past the gyro's range repeats the clip value bit for bit (a realistic figure-8: the
+    roll rate above 250 deg/s for 0.11 s): no stuck declaration with the range known, one without;
+    a gyro stuck at any value inside the range is declared at the run length either way."""
+    sat = NOISE_PROFILES["realistic"].gyro_range_rad_s
+
+    def fly(cfg, reading):
+        det = GyroFaultDetector(cfg)
+        rng = np.random.default_rng(2)
+        for k in range(300):
+            t = k * 0.01
+            z = reading(k) if k >= 100 else list(0.01 * rng.standard_normal(3))
+            if det.step(t, z, [0.0, 0.0, 0.0], S3, None):
+                return det.detection_time_s, det.reason
+        return None, ""
+
+    base = dict(arming_delay_s=0.0, calibration_s=0.0, pfa_lower=0.0, lsb=0.0)
+    clipped = lambda k: [sat if k < 120 else 0.1 * math.sin(k), 0.01 * math.cos(k), 0.0 + 1e-3 * k]  # noqa: E731
+    assert fly(DetectorConfig(saturation=sat, **base), clipped) == (None, "")
+    t, reason = fly(DetectorConfig(saturation=0.0, **base), clipped)
+    assert t == pytest.approx(1.04) and reason == "stuck"
+    stuck = lambda k: [0.123, 0.01 * math.cos(k), 1e-3 * k]                              # noqa: E731
+    assert fly(DetectorConfig(saturation=sat, **base), stuck)[1] == "stuck"
+    mon = SensorMonitor("gyro", SensorTestConfig(saturation=sat, lsb=0.0), 0.0)
+    assert [mon.step(k * 0.01, [-sat, 0.0 + k, 1.0 + k], 3.0) for k in range(20)] == [0] * 20

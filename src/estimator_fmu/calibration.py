@@ -24,6 +24,20 @@ is already far off during the calibration is not calibrated into health.  And a
 calibration only ever relaxes a test (:func:`window_thresholds`): the upper
 threshold is never below the plain chi-square one, the lower never above.
 
+The degrees of freedom per sample are capped at 3, k1 <= :data:`MAX_DOF_PER_SAMPLE`
+(then a = m / k1).  The NIS of a zero-mean Gaussian 3-vector e ~ N(0, C) against any
+S is sum_i l_i chi2(1), l_i the eigenvalues of S^-1 C: mean sum l_i, variance
+2 sum l_i^2, so 2 m^2 / v = (sum l_i)^2 / sum l_i^2 <= 3 (Cauchy-Schwarz) for every R.
+A calibration that measures more (v < 2 m^2 / 3) is seeing a *bias* in the innovation,
+NIS = |b + e|^2, whose |b|^2 adds to the mean and little to the variance: a filter's
+systematic error (in the ``realistic`` hover, CEKF2's 0.8 m/s velocity error from the tilt
+its magnetometer hard-iron offset gives it: gps_vel NIS mean 45 with variance 30, k1 ~ 100).
+Such a bias drifts on the filter's own time scales (minutes), which a calibration of
+20 s cannot see; with k1 ~ 100 the threshold at 1e-8 sat 12 % above the mean, and the
+bias's drift crossed it first in all 8 nominal hovers of 60_realistic.toml.  With the cap
+the calibration claims no more than "R is off by the factor m / 3": W_c ~ (m / 3) chi2(3 c),
+whose threshold at 1e-8 over 50 samples is 1.79 m.
+
 Stuck check
 -----------
 An unquantized sensor never repeats a float (stuck_count = 3 is then safe).  A
@@ -49,6 +63,9 @@ from scipy.special import chdtri, gammaincinv, ndtr
 MAX_SCALE = 30.0
 #: Bound on the correlation factor f = (1 + r) / (1 - r) of the calibration.
 MAX_CORRELATION_FACTOR = 50.0
+#: Bound on the calibrated degrees of freedom per NIS sample, k1 (module docstring): the
+#: most a zero-mean 3-vector innovation can have, whatever its covariance.
+MAX_DOF_PER_SAMPLE = 3.0
 #: Largest stuck run length (beyond it the check is off: a stuck sensor would take too long).
 MAX_STUCK_RUN = 10_000
 
@@ -191,12 +208,15 @@ class NisCalibration:
         return m, v, max(-0.99, min(0.99, c1 / v))
 
     def scale(self) -> tuple[float, float]:
-        """(a, k1) of W_c ~ a chi2(k1 c) from the moments, clamped (module docstring)."""
+        """(a, k1) of W_c ~ a chi2(k1 c) from the moments, clamped (module docstring):
+        k1 at most :data:`MAX_DOF_PER_SAMPLE`, the mean a k1 = m kept."""
         m, v, r = self.moments()
         m = min(max(m, 3.0 / MAX_SCALE), 3.0 * MAX_SCALE)
         f = min(max((1.0 + r) / (1.0 - r), 1.0), MAX_CORRELATION_FACTOR)
-        v = max(v, 1e-3 * m * m)
-        return v * f / (2.0 * m), 2.0 * m * m / (v * f)
+        k1 = 2.0 * m * m / (max(v, 1e-3 * m * m) * f)
+        if k1 > MAX_DOF_PER_SAMPLE:
+            k1 = MAX_DOF_PER_SAMPLE
+        return m / k1, k1
 
     def get_state(self) -> dict:
         enc = (lambda v: v if math.isfinite(v) else repr(v))

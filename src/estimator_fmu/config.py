@@ -123,7 +123,7 @@ def _check_windowed_test(cfg) -> None:
         raise ConfigError("pfa_lower", f"must be in [0, 0.5) (0 disables), got {pl!r}")
     object.__setattr__(cfg, "pfa_upper", pu)
     object.__setattr__(cfg, "pfa_lower", pl)
-    for name in ("lsb", "noise_std", "calibration_s"):        # None: from the sensor profile
+    for name in ("lsb", "noise_std", "calibration_s", "saturation"):   # None: from the sensor profile
         if getattr(cfg, name) is not None:
             object.__setattr__(cfg, name, _nonneg(name, getattr(cfg, name)))
     sp = _finite("stuck_pfa", cfg.stuck_pfa)
@@ -139,22 +139,24 @@ PROFILE_CALIBRATION_S = 20.0
 
 def resolve_profile_tests(cfg, sensor: str, noise_profile: str):
     """``cfg`` (DetectorConfig or SensorTestConfig of ``sensor``) with its None fields
-    (lsb, noise_std, calibration_s) taken from the sensor profile ``noise_profile``:
+    (lsb, noise_std, calibration_s, saturation) taken from the sensor profile ``noise_profile``:
     the profile's quantization step and white noise std of that sensor (GPS: not
-    quantized), and :data:`PROFILE_CALIBRATION_S` for profiles other than "paper".
+    quantized), its saturation (the gyro's range; none for the others), and
+    :data:`PROFILE_CALIBRATION_S` for profiles other than "paper".
     An unknown profile name (a custom sensor) gives 0 everywhere."""
     from dataclasses import replace
     from sensors_fmu.models import NOISE_PROFILES
     p = NOISE_PROFILES.get(noise_profile)
-    lsb, std = 0.0, 0.0
+    lsb, std, sat = 0.0, 0.0, 0.0
     if p is not None and sensor == "gyro":
-        lsb, std = p.gyro_lsb_rad_s, p.sigma_gyro_rad_s
+        lsb, std, sat = p.gyro_lsb_rad_s, p.sigma_gyro_rad_s, p.gyro_range_rad_s
     elif p is not None and sensor == "mag":
         lsb, std = p.mag_lsb_uT, p.sigma_mag_uT
     cal = PROFILE_CALIBRATION_S if p is not None and noise_profile != "paper" else 0.0
     return replace(cfg, lsb=lsb if cfg.lsb is None else cfg.lsb,
                    noise_std=std if cfg.noise_std is None else cfg.noise_std,
-                   calibration_s=cal if cfg.calibration_s is None else cfg.calibration_s)
+                   calibration_s=cal if cfg.calibration_s is None else cfg.calibration_s,
+                   saturation=sat if cfg.saturation is None else cfg.saturation)
 
 
 def matched_r(profile, body_rate_rms_rad_s: float = MATCHED_BODY_RATE_RMS_RAD_S,
@@ -333,6 +335,11 @@ class DetectorConfig:
         ratio); None = the sensor profile's.
     stuck_pfa : float
         Per-sample false-alarm probability of the quantization-aware stuck check, in (0, 0.5).
+    saturation : float or None
+        Output range of the sensor [the sensor's unit]: a reading at or beyond +-saturation
+        is the sensor's clip, and a run of them is no stuck output (a gyro past its
+        range repeats the clip value bit for bit); 0 = no saturation; None = the sensor
+        profile's (the gyro's range, :func:`resolve_profile_tests`).
     calibration_s : float
         NIS calibration [s]: the window thresholds are fitted to the NIS measured over
         this long after arming (estimator_fmu.calibration; the NIS tests arm at its end,
@@ -362,6 +369,7 @@ class DetectorConfig:
     noise_std: float | None = None
     stuck_pfa: float = 1.0e-9
     calibration_s: float | None = None
+    saturation: float | None = None
     arming_delay_s: float = 5.0
     rho: float = 0.011
     mu: float = 3.08125
@@ -411,9 +419,10 @@ class SensorTestConfig:
         A declared sensor is re-admitted after passing its test (run against the
         active filter, which does not use it) without a failure for this long [s];
         0 = never re-admit.
-    lsb, noise_std, stuck_pfa, calibration_s
+    lsb, noise_std, stuck_pfa, calibration_s, saturation
         The real-sensor settings of the test, as in :class:`DetectorConfig` (the
-        quantization-aware stuck check, the NIS calibration after arming).
+        quantization-aware stuck check, the NIS calibration after arming, the clip that
+        is no stuck output).
     """
 
     enabled: bool = True
@@ -427,6 +436,7 @@ class SensorTestConfig:
     noise_std: float | None = None
     stuck_pfa: float = 1.0e-9
     calibration_s: float | None = None
+    saturation: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, (bool, np.bool_)):

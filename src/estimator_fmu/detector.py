@@ -54,7 +54,9 @@ every process that loads the FMU):
   far below its mean 3.  Requires R2 to be the true noise variance;
 
 plus a stuck-output check: a dead sensor repeats bit-identical values, so
-``stuck_count`` consecutive identical readings on any axis fail the test.  A
+``stuck_count`` consecutive identical readings on any axis fail the test (readings at
+the gyro's range, ``saturation``, excepted: a rate past the range repeats the clip value;
+in a realistic figure-8 the SMC's roll rate passed 250 deg/s for 0.11 s).  A
 non-finite reading on any axis fails the test too, and so does a NIS that cannot
 be computed (S_g not positive definite or holding a NaN: "nis_undefined").  Tests start after
 ``arming_delay_s`` (start-up convergence from X0) and with a full window; a
@@ -188,6 +190,8 @@ class GyroFaultDetector:
         # the stuck run length, raised for a quantized gyro (config.lsb > 0); 0 = off
         self.stuck_count = effective_stuck_count(config)
         self._stuck = self.stuck_count
+        # gyro readings at its range (|z| >= saturation) start no stuck run; 0 = no clip
+        self._sat = config.saturation or 0.0
         self._persist = config.persistence
         self._arm_s = config.arming_delay_s
         # NIS calibration over [arming, arming + calibration_s): the NIS tests wait for its end;
@@ -239,12 +243,16 @@ class GyroFaultDetector:
         z = [float(z_gyro[0]), float(z_gyro[1]), float(z_gyro[2])]
         last, run = self._last, self._run
         bad = False
-        # stuck-output run lengths (bit-identical consecutive readings per axis)
+        # stuck-output run lengths (bit-identical consecutive readings per axis); a reading
+        # at the clip (a rate past the range) is the gyro's saturation, not a stuck output
+        sat = self._sat
         for i in (0, 1, 2):
             v = z[i]
             if not math.isfinite(v):
                 run[i] = 0
                 bad = True
+            elif sat and abs(v) >= sat:
+                run[i] = 0
             elif v == last[i]:
                 run[i] += 1
             else:

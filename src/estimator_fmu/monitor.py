@@ -13,7 +13,8 @@ chi2(3) when the sensor is healthy and the filter consistent.  A test fails
 * the reading is not finite ("nonfinite");
 * the statistic cannot be computed (S_s not positive definite, a NaN): a test
   that cannot be evaluated is a failing test, never a pass ("undefined");
-* an axis repeated a bit-identical value ``stuck_count`` times ("stuck");
+* an axis repeated a bit-identical value ``stuck_count`` times ("stuck"; a reading at
+  the sensor's clip, ``saturation``, starts no run);
 * the sum of the last c <= N NIS values is above chi2.isf(pfa_upper, 3c)
   ("nis_upper") or below chi2.ppf(pfa_lower, 3c) ("nis_lower").  The window
   quantiles are precomputed for every fill c, so a restarted window tests from
@@ -116,6 +117,8 @@ class SensorMonitor:
         # the stuck run length, raised for a quantized sensor (config.lsb > 0); 0 = off
         self.stuck_count = effective_stuck_count(config)
         self._stuck = self.stuck_count
+        # readings at the sensor's clip (|z| >= saturation) start no stuck run; 0 = no clip
+        self._sat = config.saturation or 0.0
         # NIS calibration over [arming, arming + calibration_s) (estimator_fmu.calibration): the
         # NIS tests wait for its end; kept through reset() and restart_window()
         self.calibration = (NisCalibration(arming_delay_s, config.calibration_s)
@@ -174,6 +177,14 @@ class SensorMonitor:
         run[1] = run[1] + 1 if z1 == last[1] else 1
         run[2] = run[2] + 1 if z2 == last[2] else 1
         last[0], last[1], last[2] = z0, z1, z2
+        sat = self._sat
+        if sat:                        # a clipped axis repeats its clip value: no stuck run
+            if abs(z0) >= sat:
+                run[0] = 0
+            if abs(z1) >= sat:
+                run[1] = 0
+            if abs(z2) >= sat:
+                run[2] = 0
         if nis == nis:
             buf, h = self._buf, self._head
             self._sum += nis - buf[h]
