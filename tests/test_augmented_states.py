@@ -254,3 +254,25 @@ def test_slave_bad_augmented_parameter_names_it(name, value):
     with pytest.raises(SlaveError) as ei:
         s.exit_initialization_mode()
     assert str(ei.value).startswith(name), str(ei.value)
+
+
+def test_clipped_gyro_axis_is_not_fused():
+    """A reading at the gyro's range (the realistic MPU-6000 clips at 250 deg/s) is not a
+    measurement of the rate: the filters skip that axis exactly as they skip a missing one
+    (the detector still sees the reading), and a profile without a range fuses it."""
+    sat = NOISE_PROFILES["realistic"].gyro_range_rad_s
+    m = QuadrotorModel()
+    u = (m.params.m * m.params.g, 0.0, 0.0, 0.0)
+    zm = (20.0, 0.0, -40.0)
+
+    def run(profile, z_gyro_x):
+        est = FTCEKF(FilterTuning(R2=1e-6), noise_profile=profile)
+        for k in range(3):
+            zg = (z_gyro_x if k == 2 else 0.01, 0.0, 0.0)
+            est.step(zm, zg, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True, u, TS)
+        return est
+    clipped, missing = run("realistic", sat), run("realistic", float("nan"))
+    assert clipped.x_hat.tolist() == missing.x_hat.tolist()
+    assert missing.skipped[3] and not clipped.skipped[3]
+    assert run("realistic", 0.9 * sat).x_hat.tolist() != missing.x_hat.tolist()
+    assert run("paper", sat).x_hat.tolist() != run("paper", float("nan")).x_hat.tolist()

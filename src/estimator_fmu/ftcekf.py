@@ -127,6 +127,10 @@ class FTCEKF:
         self.noise_profile = str(noise_profile)
         detector = resolve_profile_tests(detector, "gyro", self.noise_profile)
         self.detector = GyroFaultDetector(detector)
+        #: the gyro's range [rad/s] (0: none): a reading at it is a clipped one, not a
+        #: measurement of the rate, and the filters do not fuse that axis (the detector
+        #: still sees it, and its stuck check knows the clip value)
+        self._gyro_sat = float(detector.saturation or 0.0)
         self.monitor = (None if monitor is None
                         else GyroFaultDetector(resolve_profile_tests(monitor, "gyro", self.noise_profile)))
         g = self.cekf1.stack.offset["gyro"]
@@ -185,7 +189,7 @@ class FTCEKF:
                                 pfa_lower=detector.pfa_lower, stuck_count=detector.stuck_count,
                                 persistence=detector.persistence, readmit_s=ft.gyro_readmit_s,
                                 lsb=detector.lsb, noise_std=detector.noise_std, stuck_pfa=detector.stuck_pfa,
-                                calibration_s=0.0)
+                                calibration_s=0.0, saturation=detector.saturation)
         self.monitors["gyro"] = SensorMonitor("gyro", gcfg, arm)
         self._enabled = {s: getattr(ft, s).enabled for s in _NON_GYRO}
         self._gyro_on = ft.gyro
@@ -446,6 +450,12 @@ class FTCEKF:
         z, valid = self._z, self._valid
         self.skipped = screen_measurements(z_mag, z_gyro, z_gps_pos, z_gps_vel, gps_new, z, valid)
         all_valid = bool(gps_new) and not any(self.skipped)      # every row of Z_k used
+        sat = self._gyro_sat
+        if sat and not z[3] * z[3] + z[4] * z[4] + z[5] * z[5] < sat * sat:
+            for i in (3, 4, 5):
+                if abs(z[i]) >= sat:            # clipped: not fused (NaN: already skipped)
+                    z[i] = valid[i] = 0.0
+                    all_valid = False
         if self._ft:
             self._step_ft(t_k, z_mag, z_gyro, z_gps_pos, z_gps_vel, bool(gps_new), u_t, dt, int(n_predict),
                           all_valid)
