@@ -25,7 +25,7 @@ from sensors_fmu.models import NOISE_PROFILES
 from test_estimator_core import assert_jacobian_close, central_jacobian
 
 TS = 0.01
-FULL = StateLayout(gyro_bias=True, mag_bias=True, disturbance=True)
+FULL = StateLayout(gyro_bias=True, mag_bias=True, disturbance=True, drag=True)
 
 
 def _aug_x(seed: int, layout: StateLayout) -> np.ndarray:
@@ -49,8 +49,10 @@ class TestLayout:
     def test_sizes_and_offsets(self):
         assert StateLayout().n == 12 and not StateLayout().augmented
         assert StateLayout(gyro_bias=True).n == 15
-        assert FULL.n == 24
-        assert [FULL.offset(b) for b in ("gyro_bias", "mag_bias", "dist_torque", "dist_force")] == [12, 15, 18, 21]
+        assert FULL.n == 25
+        assert [FULL.offset(b) for b in ("gyro_bias", "mag_bias", "dist_torque", "dist_force", "drag")] == \
+            [12, 15, 18, 21, 24]
+        assert StateLayout(drag=True).n == 13 and StateLayout(drag=True).offset("drag") == 12
         lay = StateLayout(mag_bias=True, disturbance=True)
         assert lay.offset("gyro_bias") is None and lay.offset("mag_bias") == 12 and lay.offset("dist_force") == 18
 
@@ -108,6 +110,14 @@ class TestJacobians:
         for d, r in ((18, 0), (21, 6)):
             phi[r:r + 3, d:d + 3] = 0.5 * TS * TS * np.eye(3)
             phi[r + 3:r + 6, d:d + 3] = TS * np.eye(3)
+        # drag: xi_dot += -c (vx, vy, 0) over the step, at the step's start velocity
+        c, vx, vy, h2 = x0[24], x0[9], x0[10], 0.5 * TS * TS
+        for i, v in ((0, vx), (1, vy)):
+            phi[9 + i, 9 + i] -= TS * c
+            phi[6 + i, 9 + i] -= h2 * c
+            phi[9 + i, 24] = -TS * v
+            phi[6 + i, 24] = -h2 * v
+        np.testing.assert_allclose(fd[:, 24], phi[:, 24], atol=1e-9)
         np.testing.assert_allclose(f.P, phi @ P0 @ phi.T, rtol=1e-9, atol=1e-15)
         np.testing.assert_allclose(fd[12:, :], np.eye(FULL.n)[12:, :], atol=1e-9)   # random walks
         for d, r in ((18, 0), (21, 6)):
@@ -215,11 +225,11 @@ def test_slave_parameters_outputs_and_state_roundtrip():
     from estimator_fmu.slave import FTCEKF as Slave
     from test_estimator_slave import flight_inputs, make_slave, outputs, set_inputs
     z, g, u, _ = flight_inputs(7.0)
-    kw = dict(gyro_bias_states=True, mag_bias_states=True, disturbance_states=True, Q_mag_bias=2e-6,
+    kw = dict(gyro_bias_states=True, mag_bias_states=True, disturbance_states=True, drag_state=True, Q_mag_bias=2e-6,
               P0_gyro_bias=2e-5, bias_learning_start_s=4.0)
     a = make_slave(**kw)
     t = a.core.tuning
-    assert a.core.layout.n == 24 and (t.Q_mag_bias, t.P0_gyro_bias, t.bias_learning_start_s) == (2e-6, 2e-5, 4.0)
+    assert a.core.layout.n == 25 and (t.Q_mag_bias, t.P0_gyro_bias, t.bias_learning_start_s) == (2e-6, 2e-5, 4.0)
     k_save = 450
     for k in range(1, k_save):
         set_inputs(a, z[k], g[k], u[k])

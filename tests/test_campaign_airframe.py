@@ -21,8 +21,9 @@ SHORT = {"duration_s": 5.0, "fault_time_s": 4.0, "wind_x_m_s": 1.0}
 
 
 #: the keys added after the first campaign folders (airframe, augmented filter states)
-LATE_KEYS = AF_KEYS + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "Q_gyro_bias", "Q_mag_bias",
-                       "Q_dist_torque", "Q_dist_force", "bias_learning_start_s")
+LATE_KEYS = AF_KEYS + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "keep_last_attitude",
+                       "Q_gyro_bias",
+                       "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "bias_learning_start_s")
 
 
 def _old_style(d: dict) -> dict:
@@ -135,3 +136,20 @@ def test_verify_fmu_bit_identical_with_the_airframe_on(tmp_path, fmu_dir):
     assert e["fmu_completed"] and e["core_completed"]
     assert e["arrays_bit_identical"] and e["metrics_differing"] == {} and e["campaign_record_differing"] == {}
     assert v["all_identical"]
+
+
+@pytest.mark.fmu
+def test_verify_fmu_bit_identical_with_the_augmented_states(tmp_path, fmu_dir):
+    """Bias, disturbance and drag states, realistic sensors, the airframe on (no motor lag), the
+    magnetometer kept as the last attitude sensor: FTCEKF.fmu flies the core's numbers bit for bit."""
+    raw = {"campaign": {"name": "aug", "runs": 1, "seed": 5},
+           "fixed": {"duration_s": 8.0, "fault_time_s": 6.0, "noise": "realistic", "fault_tolerance": "on",
+                     "airframe": "recommended", "tau_motor_s": 0.0, "gyro_bias_states": True,
+                     "mag_bias_states": True, "disturbance_states": True, "drag_state": True, "Q_drag": 2e-6,
+                     "keep_last_attitude": True, "Q3": 1e-5, "Q4": 1e-4, "bias_learning_start_s": 4.0}}
+    spec = parse_spec(raw)
+    execute(spec, tmp_path, workers=1, progress=False, echo=lambda s: None)
+    v = verify_fmu(spec, tmp_path, 1, fmu_dir, echo=lambda s: None)
+    (e,) = v["runs"]
+    assert e["fmu_completed"] and e["core_completed"]
+    assert e["arrays_bit_identical"] and e["metrics_differing"] == {} and e["campaign_record_differing"] == {}

@@ -291,6 +291,23 @@ def test_gyro_then_magnetometer():
     assert r["bits"][-1] == SENSOR_BITS["gps_pos"] + SENSOR_BITS["gps_vel"]
 
 
+def test_magnetometer_kept_as_the_last_attitude_sensor():
+    """keep_last_attitude: after the gyro, a windowed test does not exclude a magnetometer that
+    still reads a field of the Earth's strength (here with a 10 uT bias); by default it is
+    excluded, and a dead (zero) one is excluded either way (test above)."""
+    faults = [FaultSpec("gyro", "zero", t_fault_s=TF), FaultSpec("mag", "bias", t_fault_s=TF + 10.0, magnitude=10.0)]
+    off = fly(TF + 20.0, faults)
+    assert [s for s, _, _ in declared(off)][:2] == ["gyro", "mag"], declared(off)
+    on = fly(TF + 20.0, faults, ft=FaultToleranceConfig(keep_last_attitude=True))
+    assert "mag" not in [s for s, _, _ in declared(on)], declared(on)
+    kept = [e for e in on["est"].events if e["event"] == "kept"]
+    assert kept and kept[0]["sensor"] == "mag" and kept[0]["time_s"] > TF + 10.0
+    assert on["bits"][-1] & SENSOR_BITS["mag"]
+    zero = [FaultSpec("gyro", "zero", t_fault_s=TF), FaultSpec("mag", "zero", t_fault_s=TF + 10.0)]
+    r = fly(TF + 20.0, zero, ft=FaultToleranceConfig(keep_last_attitude=True))
+    assert [s for s, _, _ in declared(r)] == ["gyro", "mag"]
+
+
 def test_gps_then_gyro():
     faults = _receiver("zero") + [FaultSpec("gyro", "zero", t_fault_s=TF + 10.0)]
     r = fly(TF + 20.0, faults)

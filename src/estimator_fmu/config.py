@@ -236,9 +236,9 @@ def resolve_r(r_preset: str, noise_profile: str, given: dict,
 
 
 #: per-step process noise of the augmented blocks (FilterTuning fields), in StateLayout block order
-AUGMENTED_Q: tuple[str, ...] = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force")
+AUGMENTED_Q: tuple[str, ...] = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag")
 #: their initial variances
-AUGMENTED_P0: tuple[str, ...] = ("P0_gyro_bias", "P0_mag_bias", "P0_dist_torque", "P0_dist_force")
+AUGMENTED_P0: tuple[str, ...] = ("P0_gyro_bias", "P0_mag_bias", "P0_dist_torque", "P0_dist_force", "P0_drag")
 
 
 @dataclass(frozen=True)
@@ -281,6 +281,11 @@ class FilterTuning:
         [(rad/s^2)^2] per step and initially (d_eta).
     Q_dist_force, P0_dist_force : float
         [(m/s^2)^2] per step and initially (d_xi; rotor drag at 2 m/s is about 1 m/s^2).
+    drag_state : bool
+        A horizontal drag state c_d [1/s] (estimator_fmu.states): xi_dot += -c_d (x_dot, y_dot, 0).
+    Q_drag, P0_drag : float
+        [(1/s)^2] per step (a 1e-3 1/s step) and initially (1 1/s sigma; the recommended
+        airframe's rotor drag is about 0.45 1/s).
     bias_learning_start_s : float
         [s] the bias states take no correction before this time (their Kalman gain rows
         are zero): while the attitude converges from X0 (the paper's 60 deg yaw error) the
@@ -310,6 +315,9 @@ class FilterTuning:
     P0_dist_torque: float = 1.0
     Q_dist_force: float = 1e-4
     P0_dist_force: float = 1.0
+    drag_state: bool = False
+    Q_drag: float = 1e-6
+    P0_drag: float = 1.0
     bias_learning_start_s: float = 5.0
 
     def __post_init__(self) -> None:
@@ -318,7 +326,7 @@ class FilterTuning:
         object.__setattr__(self, "bias_learning_start_s", _nonneg("bias_learning_start_s", self.bias_learning_start_s))
         for name in ("R1", "R2", "R3", "R4", "P0") + AUGMENTED_P0:
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
-        for name in ("gyro_bias_states", "mag_bias_states", "disturbance_states"):
+        for name in ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ConfigError(name, f"must be True or False, got {getattr(self, name)!r}")
             object.__setattr__(self, name, bool(getattr(self, name)))
@@ -347,23 +355,27 @@ class FilterTuning:
     def layout(self):
         """The filters' :class:`~estimator_fmu.states.StateLayout`."""
         from estimator_fmu.states import StateLayout
-        return StateLayout(self.gyro_bias_states, self.mag_bias_states, self.disturbance_states)
+        return StateLayout(self.gyro_bias_states, self.mag_bias_states, self.disturbance_states,
+                           self.drag_state)
 
     def _blocks(self, prefix: str) -> list[float]:
-        return [getattr(self, prefix + b) for b in self.layout().blocks()]
+        """The augmented blocks' ``prefix`` value, once per state of the block."""
+        from estimator_fmu.states import BLOCK_SIZES
+        return [getattr(self, prefix + b) for b in self.layout().blocks() for _ in range(BLOCK_SIZES[b])]
 
     def q_diag(self) -> np.ndarray:
         """Diagonal of Q (eq. (37)), shape (n,), blocks [Q1, Q2, Q3, Q4] x 3, then the
-        augmented blocks' Q_* x 3."""
-        return np.repeat([self.Q1, self.Q2, self.Q3, self.Q4] + self._blocks("Q_"), 3).astype(float)
+        augmented blocks' Q_* (per state of each block)."""
+        return np.array(np.repeat([self.Q1, self.Q2, self.Q3, self.Q4], 3).tolist() + self._blocks("Q_"),
+                        dtype=float)
 
     def p0(self):
         """P0 of the filters: the scalar P0 (P0 * I) for the paper's 12 states; with
-        augmented states the (n, n) diagonal [P0 x 12, P0_* x 3 per block]."""
+        augmented states the (n, n) diagonal [P0 x 12, P0_* per state of each block]."""
         extra = self._blocks("P0_")
         if not extra:
             return self.P0
-        return np.diag(np.repeat([self.P0] * 4 + extra, 3).astype(float))
+        return np.diag([self.P0] * 12 + extra)
 
     def r_by_channel(self) -> dict[str, float]:
         """Measurement variance of each channel: mag, gyro, gps_pos, gps_vel."""
@@ -548,6 +560,14 @@ class FaultToleranceConfig:
         velocity are excluded [(m/s)^2] (added to Q4; 1e-3 at Ts = 0.01 s is an
         acceleration error density of 0.1 m^2/s^3: sigma of the position ~30 m
         after 30 s).
+    keep_last_attitude : bool
+        Once the gyro is declared, a windowed (NIS) test does not exclude a magnetometer
+        that still reads a field of the Earth's strength: it is the last attitude sensor
+        (without it the heading is unobservable).  A dead one (zero, stuck, garbage) is
+        excluded as before.  The price: a magnetometer with a soft fault after the gyro's
+        loss stays in, and the GPS tests may then fire instead.  Off by default (issue 13's
+        behaviour); the real-sensor campaigns switch it on, where the airframe's unmodelled
+        forces make CEKF2's magnetometer test fire on a healthy sensor.
     """
 
     enabled: bool | None = None
@@ -560,8 +580,12 @@ class FaultToleranceConfig:
     snapshot_every: int = 10
     dr_q3: float = 1.0e-4
     dr_q4: float = 1.0e-3
+    keep_last_attitude: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.keep_last_attitude, (bool, np.bool_)):
+            raise ConfigError("keep_last_attitude", f"must be a bool, got {self.keep_last_attitude!r}")
+        object.__setattr__(self, "keep_last_attitude", bool(self.keep_last_attitude))
         if self.enabled is not None and not isinstance(self.enabled, (bool, np.bool_)):
             raise ConfigError("enabled", f"must be a bool or None, got {self.enabled!r}")
         if not isinstance(self.gyro, (bool, np.bool_)):

@@ -133,6 +133,14 @@ class CEKF:
         self._P_diag = self._xP[n::n + 1]     # view of diag(P)
         self._d_eta = self.layout.offset("dist_torque")
         self._d_xi = self.layout.offset("dist_force")
+        self._drag = self.layout.offset("drag")
+        self._additive = self._d_xi is not None or self._drag is not None
+        if self._drag is not None:
+            c = self._drag
+            # Phi entries the drag state makes state-dependent: (9, 9), (10, 10), (6, 9), (7, 10)
+            # (constant in the paper's Phi) and its own column in rows 6, 7, 9, 10
+            self._drag_flat = np.array([9 * n + 9, 10 * n + 10, 6 * n + 9, 7 * n + 10,
+                                        9 * n + c, 10 * n + c, 6 * n + c, 7 * n + c], dtype=np.intp)
         #: None, or (n,) 1.0 / 0.0 per state: the states with 0.0 take no correction from
         #: the updates (their gain rows are zeroed; the Joseph form keeps P right for that
         #: gain): how :class:`~estimator_fmu.ftcekf.FTCEKF` holds the bias states while the
@@ -180,6 +188,8 @@ class CEKF:
                 for i in range(3):
                     self._Phi[rows + i, d + i] = 0.5 * dt_s * dt_s     # angle / position
                     self._Phi[rows + 3 + i, d + i] = dt_s              # rate / velocity
+        if self._drag is not None:
+            self._drag_base = self._Phi.take(self._drag_flat[:4]).tolist()
         self._phi_dt = dt_s
 
     # ------------------------------------------------------------------ predict
@@ -203,12 +213,14 @@ class CEKF:
             # eq. (38): Phi_k = I + Ts df/dX evaluated at X_hat_k (before x is overwritten);
             # only the state-dependent entries change: Phi_ij = Ts J_ij (+ 1 on the diagonal)
             Phi.put(self._phi_flat, model.jacobian_entries(s[0], s[1], s[2], s[3], s[4], s[5], u1, ob, dt_s, 1.0))
+            if self._drag is not None:
+                self._put_drag_phi(s[9], s[10], dt_s)
             # eq. (36): X_bar_{k+1} = f(X_hat_k, U_k), one RK4 step of the plant model over Ts
             s = model.rk4_tuple(s, (u1, u2, u3, u4), dt_s, 1)
         except (ValueError, OverflowError):     # math.cos(inf) etc.: the estimate has diverged
             self.healthy = False
             return
-        if self._d_xi is not None:
+        if self._additive:
             s = self._disturb(list(s), dt_s)
         x[:] = s
         if not -math.pi <= s[2] < math.pi:    # wrap psi only when it leaves [-pi, pi): no round-off otherwise
@@ -224,9 +236,18 @@ class CEKF:
         if not math.isfinite(float(np.dot(self._xP, self._ones))):     # _check_health()
             self.healthy = False
 
+    def _put_drag_phi(self, vx: float, vy: float, dt_s: float) -> None:
+        """Phi entries of the drag term -c_d (vx, vy) (exact derivatives of :meth:`_disturb`'s)."""
+        c = self._x.item(self._drag)
+        h2 = 0.5 * dt_s * dt_s
+        b = self._drag_base
+        self._Phi.put(self._drag_flat, (b[0] - dt_s * c, b[1] - dt_s * c, b[2] - h2 * c, b[3] - h2 * c,
+                                        -dt_s * vx, -dt_s * vy, -h2 * vx, -h2 * vy))
+
     def _disturb(self, s: list, dt_s: float) -> list:
         """The disturbance states' constant accelerations over the step, added to the RK4
-        result ``s`` (12 floats): (Ts^2 / 2 d, Ts d) on (eta, eta_dot) and (q, xi)."""
+        result ``s`` (12 floats): (Ts^2 / 2 d, Ts d) on (eta, eta_dot) and (q, xi); the drag
+        state's acceleration -c_d (vx, vy, 0) at the step's start velocity likewise."""
         xs = self._x.tolist()
         h2 = 0.5 * dt_s * dt_s
         for d, r in ((self._d_eta, 0), (self._d_xi, 6)):
@@ -235,6 +256,12 @@ class CEKF:
                     a = xs[d + i]
                     s[r + i] += h2 * a
                     s[r + 3 + i] += dt_s * a
+        if self._drag is not None:
+            c = xs[self._drag]
+            for i in (0, 1):
+                a = -c * xs[9 + i]
+                s[6 + i] += h2 * a
+                s[9 + i] += dt_s * a
         return s
 
     # ------------------------------------------------------------------ update

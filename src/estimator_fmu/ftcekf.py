@@ -34,6 +34,7 @@ from estimator_fmu.ekf import CEKF, N_X, _enc
 from estimator_fmu.measurement import (AXIS_NAMES, CEKF1_CHANNELS, CEKF2_CHANNELS, CHANNEL_OFFSET,
                                        MeasurementStack, screen_measurements)
 from estimator_fmu.monitor import FAULT_TESTS, TEST_CODE, SensorMonitor, nis3_flat
+from estimator_fmu.states import BLOCK_SIZES
 
 STATE_VERSION = 2
 
@@ -300,13 +301,14 @@ class FTCEKF:
 
     def augmented_estimate(self) -> dict:
         """The active filter's augmented states by block (estimator_fmu.states.BLOCKS):
-        ``{block: (3 estimates, 3 sigmas)}`` in the block's unit; empty for 12 states."""
+        ``{block: (estimates, sigmas)}`` (3 each, 1 for drag) in the block's unit; empty for
+        12 states."""
         f = self.active
         x, sd = f.x.tolist(), f.sigma.tolist()
         out = {}
         for b in self.layout.blocks():
-            o = self.layout.offset(b)
-            out[b] = (x[o:o + 3], sd[o:o + 3])
+            o, k = self.layout.offset(b), BLOCK_SIZES[b]
+            out[b] = (x[o:o + k], sd[o:o + k])
         return out
 
     @property
@@ -541,6 +543,15 @@ class FTCEKF:
             soft = [s for s in declared if mons[s].test_code in _WINDOW_CODES]
             if soft:
                 declared = [s for s in declared if s not in soft] + self._isolate(soft)
+            if (self.fault_tolerance.keep_last_attitude and "mag" in declared and mons["gyro"].fault
+                    and mons["mag"].test_code in _WINDOW_CODES and self._mag_plausible(z_mag)):
+                # the magnetometer is the last attitude sensor once the gyro is out: without it
+                # the heading is unobservable and the tilt rests on the GPS alone; a windowed
+                # test (a statistic) does not exclude one that still reads a field of the
+                # Earth's strength (a dead one, zero or garbage, is excluded as before)
+                mons["mag"].withdraw()
+                declared = [s for s in declared if s != "mag"]
+                self._event("kept", "mag", t_k, "last attitude sensor")
         if declared:
             for sname in declared:
                 self._event("declared", sname, t_k, FAULT_TESTS[mons[sname].test_code])
@@ -569,6 +580,15 @@ class FTCEKF:
             self._check_active(t_k)
         if k % self._snap_every == 0:
             self._snapshot(k)
+
+    def _mag_plausible(self, z_mag) -> bool:
+        """The reading's norm is within 0.5 .. 1.5 x the Earth field's the filter assumes."""
+        try:
+            n2 = sum(float(v) * float(v) for v in z_mag)
+        except (TypeError, ValueError):
+            return False
+        e2 = sum(v * v for v in self._m_e)
+        return 0.25 * e2 <= n2 <= 2.25 * e2
 
     def _gyro_test(self) -> str:
         r = self.detector.reason.split(",")[0] if self.detector.reason else ""

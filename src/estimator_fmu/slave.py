@@ -48,6 +48,7 @@ _AUG_OUT = {
                     "unmodelled angular acceleration d_eta"),
     "dist_force": (("dist_ax_hat", "dist_ay_hat", "dist_az_hat"), "m/s2",
                    "unmodelled acceleration d_xi (earth frame)"),
+    "drag": (("drag_hat",), "1/s", "horizontal drag per unit mass c_d"),
 }
 #: FMU parameters of the augmented states: (switch, [(Q name, P0 name, unit, words)])
 _AUG_PARAMS = (
@@ -58,6 +59,8 @@ _AUG_PARAMS = (
     ("disturbance_states", "disturbance states: unmodelled angular (d_eta) and linear (d_xi) accelerations",
      (("Q_dist_torque", "P0_dist_torque", "rad2/s4", "angular-acceleration disturbance"),
       ("Q_dist_force", "P0_dist_force", "m2/s4", "acceleration disturbance"))),
+    ("drag_state", "a horizontal drag state c_d, xi_dot += -c_d (x_dot, y_dot, 0) (rotor drag)",
+     (("Q_drag", "P0_drag", "1/s2", "drag"),)),
 )
 _SIGMA_NAMES = tuple("sigma_" + n for n in STATE_NAMES)
 _DETECTOR = DetectorConfig()
@@ -172,8 +175,9 @@ class FTCEKF(ProjectSlave):
         for block in BLOCKS:
             names, unit, words = _AUG_OUT[block]
             for axis, name in zip("xyz", names):
+                where = f", {axis}" if len(names) > 1 else ""
                 self.real(name, "output", unit=unit,
-                          description=f"estimated {words}, {axis} (active filter; 0 when its states are off)")
+                          description=f"estimated {words}{where} (active filter; 0 when its states are off)")
         # ------------------------------------------------------------ parameters
         self.string("mode", "parameter", start="ftcekf",
                     description="scenario: cekf1 (CEKF1 only, no switching) or ftcekf (switch to CEKF2)")
@@ -282,6 +286,10 @@ class FTCEKF(ProjectSlave):
                                      "on a horizon delayed by the larger latency and its estimate propagated to "
                                      "t on the model (estimator_fmu.delay); 0 and 0 = undelayed fusion. A host "
                                      "that steps every FMU at once (Jacobi) delivers readings one period late: 1")
+        self.boolean("keep_last_attitude", "parameter", start=_FT.keep_last_attitude,
+                     description="once the gyro is declared, a windowed test does not exclude a magnetometer "
+                                 "that still reads an Earth-strength field (the last attitude sensor); a dead "
+                                 "one is excluded as before")
         self.real("history_s", "parameter", unit="s", min=0.0, max=MAX_HISTORY_S, start=_FT.history_s,
                   description=f"readings and filter states kept for rollback and replay on an exclusion [s], "
                               f"in (0, {MAX_HISTORY_S:g}]")
@@ -410,6 +418,7 @@ class FTCEKF(ProjectSlave):
             return FaultToleranceConfig(enabled=enabled, gyro=bool(self.monitor_gyro),
                                         gyro_readmit_s=float(self.readmit_gyro_s), history_s=float(self.history_s),
                                         dr_q3=float(self.dr_q3), dr_q4=float(self.dr_q4),
+                                        keep_last_attitude=bool(self.keep_last_attitude),
                                         **tests)
         except ConfigError as exc:
             var = {"gyro_readmit_s": "readmit_gyro_s"}.get(exc.field, exc.field)

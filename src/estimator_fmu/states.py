@@ -9,7 +9,11 @@ adds optional blocks, appended in this order when switched on:
   (random walk);
 * ``disturbance``: d_eta [rad/s^2], an unmodelled angular acceleration on eta_ddot, and
   d_xi [m/s^2], an unmodelled acceleration (force / mass, earth frame) on xi_dot: the
-  forces and torques eqs. (1)-(4) lack (rotor drag, wind, a mass error) as random walks.
+  forces and torques eqs. (1)-(4) lack (rotor drag, wind, a mass error) as random walks;
+* ``drag``: c_d [1/s], a horizontal drag per unit mass, xi_dot += -c_d (x_dot, y_dot, 0):
+  rotor drag (Martin & Salaun 2010), which grows with the airspeed, in the linear form the
+  paper's own translational drag has (its Kfd / m is 400 times smaller than a rotor's);
+  one state, a random walk.  Unlike d_xi it follows the velocity's direction without lag.
 
 With every block off the layout is the paper's and the filter takes its 12-state path,
 bit for bit.
@@ -20,10 +24,12 @@ from dataclasses import dataclass
 
 N_BASE = 12
 #: names of the augmented blocks, in the order they are appended
-BLOCKS: tuple[str, ...] = ("gyro_bias", "mag_bias", "dist_torque", "dist_force")
+BLOCKS: tuple[str, ...] = ("gyro_bias", "mag_bias", "dist_torque", "dist_force", "drag")
+#: number of states of each block
+BLOCK_SIZES: dict[str, int] = {"gyro_bias": 3, "mag_bias": 3, "dist_torque": 3, "dist_force": 3, "drag": 1}
 #: unit of each augmented block's states (FMU variable names carry it)
 BLOCK_UNITS: dict[str, str] = {"gyro_bias": "rad/s", "mag_bias": "uT", "dist_torque": "rad/s2",
-                               "dist_force": "m/s2"}
+                               "dist_force": "m/s2", "drag": "1/s"}
 
 
 @dataclass(frozen=True)
@@ -33,17 +39,18 @@ class StateLayout:
     gyro_bias: bool = False
     mag_bias: bool = False
     disturbance: bool = False
+    drag: bool = False
 
     def blocks(self) -> tuple[str, ...]:
         """The augmented blocks switched on, in state order."""
         on = {"gyro_bias": self.gyro_bias, "mag_bias": self.mag_bias,
-              "dist_torque": self.disturbance, "dist_force": self.disturbance}
+              "dist_torque": self.disturbance, "dist_force": self.disturbance, "drag": self.drag}
         return tuple(b for b in BLOCKS if on[b])
 
     @property
     def n(self) -> int:
-        """Number of states (12 + 3 per block)."""
-        return N_BASE + 3 * len(self.blocks())
+        """Number of states (12 + the blocks' sizes)."""
+        return N_BASE + sum(BLOCK_SIZES[b] for b in self.blocks())
 
     @property
     def augmented(self) -> bool:
@@ -51,9 +58,11 @@ class StateLayout:
 
     def offset(self, block: str) -> int | None:
         """First state index of ``block``, None when it is off."""
-        for i, b in enumerate(self.blocks()):
+        o = N_BASE
+        for b in self.blocks():
             if b == block:
-                return N_BASE + 3 * i
+                return o
+            o += BLOCK_SIZES[b]
         return None
 
 

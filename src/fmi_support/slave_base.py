@@ -63,6 +63,7 @@ UNIT_BASES: dict[str, dict[str, Any]] = {
     "rad2/s2": {"rad": 2, "s": -2},
     "rad2/s4": {"rad": 2, "s": -4},
     "1/s": {"s": -1},
+    "1/s2": {"s": -2},
     "kg": {"kg": 1},
     "kg.m2": {"kg": 1, "m": 2},
     "kg/rad": {"kg": 1, "rad": -1},
