@@ -9,6 +9,9 @@ GPS 100 Hz, bench/run_all.record_flight) in the same process, interleaved.  Both
 are also run on a flight with a GPS position failure at half time (the cost of
 a rollback and of dead-reckoning).  Prints the median per-step time of each and
 their ratio (the issue's budget: new / old <= 1.2 with every sensor monitored).
+Also this revision with augmented states (issue 14): the recommended 18-state filter for
+real sensors (gyro and magnetometer bias) and every block on (25 states), against its own
+12-state filter.
 """
 from __future__ import annotations
 
@@ -46,7 +49,7 @@ def with_gps_failure(rows, k0: int):
 
 
 def per_step_us(cls, rows) -> float:
-    est = cls()
+    est = cls() if isinstance(cls, type) else cls[0](**cls[1])
     t0 = time.process_time()          # CPU time: less disturbed by other processes on a shared machine
     for m, g, p, v, new, u in rows:
         est.step(m, g, p, v, new, u, TS)
@@ -61,15 +64,21 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     from run_all import record_flight
     from estimator_fmu.ftcekf import FTCEKF as New
+    from estimator_fmu.config import FilterTuning
+    aug = {"new_18": (New, {"tuning": FilterTuning(gyro_bias_states=True, mag_bias_states=True)}),
+           "new_25": (New, {"tuning": FilterTuning(gyro_bias_states=True, mag_bias_states=True,
+                                                   disturbance_states=True, drag_state=True)})}
     rows = record_flight(a.steps)
     faulty = with_gps_failure(rows, a.steps // 2)
     with tempfile.TemporaryDirectory() as d:
         Old = load_baseline(a.baseline, Path(d))
         per_step_us(Old, rows[:200]), per_step_us(New, rows[:200])      # warm-up
-        res = {k: [] for k in ("old", "new", "old_gps", "new_gps")}
+        res = {k: [] for k in ("old", "new", "old_gps", "new_gps", "new_18", "new_25")}
         for _ in range(a.repeat):
             res["old"].append(per_step_us(Old, rows))
             res["new"].append(per_step_us(New, rows))
+            for k, c in aug.items():
+                res[k].append(per_step_us(c, rows))
             res["old_gps"].append(per_step_us(Old, faulty))
             res["new_gps"].append(per_step_us(New, faulty))
     med = {k: statistics.median(v) for k, v in res.items()}
@@ -83,6 +92,9 @@ def main(argv=None) -> int:
           f"   ratio {statistics.median(ratios):.3f} [{min(ratios):.3f}-{max(ratios):.3f}]")
     print(f"  GPS position zero at half time: baseline {med['old_gps']:6.1f} us, this revision "
           f"{med['new_gps']:6.1f} us (rollback + dead reckoning; baseline does not see it)")
+    for k, label in (("new_18", "18 states (gyro + mag bias)"), ("new_25", "25 states (every block)")):
+        r = [x / n for x, n in zip(res[k], res["new"])]
+        print(f"  this revision, {label:<27s}: {med[k]:6.1f} us   / 12 states {statistics.median(r):.3f}")
     return 0
 
 

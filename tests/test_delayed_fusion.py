@@ -20,11 +20,12 @@ def _split(z):
     return z[0:3], z[3:6], z[6:9], z[9:12]
 
 
-@pytest.mark.parametrize("li,lg", [(1, 1), (0, 3), (2, 5)])
+@pytest.mark.parametrize("li,lg", [(0, 0), (1, 1), (0, 3), (2, 5)])
 def test_delayed_readings_fused_at_their_time_equal_undelayed_fusion(li, lg):
     """Readings delivered late by (li, lg) steps: the delayed core after n steps is bit for bit the
     undelayed core after n - D steps on the same readings, and the output is its estimate
-    propagated over the inputs of the last D steps."""
+    propagated over the inputs of the last D steps.  With both latencies 0 the wrapper is the
+    undelayed core, bit for bit (issue 14: the delayed path equals undelayed fusion at latency 0)."""
     z, g, u, _ = flight_inputs(6.5, faults=(FaultSpec("gyro", "zero", t_fault_s=6.0),))
     n = len(z)
     d = max(li, lg)
