@@ -124,32 +124,25 @@ def test_old_folder_without_the_keys_resumes_and_loads(tmp_path):
     assert len(cols["run_id"]) == 2 and "airframe" not in cols
 
 
+_AIRFRAME_RUN = {"duration_s": 5.0, "fault_time_s": 4.0, "wind_x_m_s": 1.0, "airframe": "recommended",
+                 "rotor_radius_m": 0.12, "drag_factor": 1.05, "mass_factor": 1.03}
+#: bias, disturbance and drag states, realistic sensors, the airframe on (no motor lag), the
+#: magnetometer kept as the last attitude sensor
+_AUGMENTED_RUN = {"duration_s": 8.0, "fault_time_s": 6.0, "noise": "realistic", "fault_tolerance": "on",
+                  "airframe": "recommended", "tau_motor_s": 0.0, "gyro_bias_states": True,
+                  "mag_bias_states": True, "disturbance_states": True, "drag_state": True, "Q_drag": 2e-6,
+                  "keep_last_attitude": True, "Q3": 1e-5, "Q4": 1e-4, "bias_learning_start_s": 4.0}
+
+
 @pytest.mark.fmu
-def test_verify_fmu_bit_identical_with_the_airframe_on(tmp_path, fmu_dir):
-    raw = {"campaign": {"name": "af", "runs": 1, "seed": 4},
-           "fixed": {"duration_s": 5.0, "fault_time_s": 4.0, "wind_x_m_s": 1.0, "airframe": "recommended",
-                     "rotor_radius_m": 0.12, "drag_factor": 1.05, "mass_factor": 1.03}}
-    spec = parse_spec(raw)
+@pytest.mark.parametrize("fixed", [_AIRFRAME_RUN, _AUGMENTED_RUN], ids=["airframe", "augmented-states"])
+def test_verify_fmu_bit_identical(tmp_path, fmu_dir, fixed):
+    """The four FMUs fly the core path's numbers bit for bit with the airframe on, and with
+    every augmented filter state on."""
+    spec = parse_spec({"campaign": {"name": "v", "runs": 1, "seed": 4}, "fixed": fixed})
     execute(spec, tmp_path, workers=1, progress=False, echo=lambda s: None)
     v = verify_fmu(spec, tmp_path, 1, fmu_dir, echo=lambda s: None)
     (e,) = v["runs"]
     assert e["fmu_completed"] and e["core_completed"]
     assert e["arrays_bit_identical"] and e["metrics_differing"] == {} and e["campaign_record_differing"] == {}
     assert v["all_identical"]
-
-
-@pytest.mark.fmu
-def test_verify_fmu_bit_identical_with_the_augmented_states(tmp_path, fmu_dir):
-    """Bias, disturbance and drag states, realistic sensors, the airframe on (no motor lag), the
-    magnetometer kept as the last attitude sensor: FTCEKF.fmu flies the core's numbers bit for bit."""
-    raw = {"campaign": {"name": "aug", "runs": 1, "seed": 5},
-           "fixed": {"duration_s": 8.0, "fault_time_s": 6.0, "noise": "realistic", "fault_tolerance": "on",
-                     "airframe": "recommended", "tau_motor_s": 0.0, "gyro_bias_states": True,
-                     "mag_bias_states": True, "disturbance_states": True, "drag_state": True, "Q_drag": 2e-6,
-                     "keep_last_attitude": True, "Q3": 1e-5, "Q4": 1e-4, "bias_learning_start_s": 4.0}}
-    spec = parse_spec(raw)
-    execute(spec, tmp_path, workers=1, progress=False, echo=lambda s: None)
-    v = verify_fmu(spec, tmp_path, 1, fmu_dir, echo=lambda s: None)
-    (e,) = v["runs"]
-    assert e["fmu_completed"] and e["core_completed"]
-    assert e["arrays_bit_identical"] and e["metrics_differing"] == {} and e["campaign_record_differing"] == {}
