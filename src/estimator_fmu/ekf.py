@@ -63,7 +63,8 @@ class CEKF:
     constant accelerations over a step on eta_ddot and xi_dot, so that the prediction
     adds (Ts^2 / 2 d, Ts d) to (angles, rates) and (position, velocity) after the RK4
     step of the paper's model (exact for the additive term; its coupling through the
-    rest of the dynamics over one step is O(Ts^3) and left out).  ``q_diag``, ``x0``,
+    rest of the dynamics over one step is O(Ts^3) and left out), and the drag state
+    c_d [1/s] likewise with d = -c_d (x_dot, y_dot, 0) at the step's start velocity.  ``q_diag``, ``x0``,
     ``p0`` then have n = layout.n entries (an x0 of 12 is padded with zeros).
 
     Parameters
@@ -104,7 +105,6 @@ class CEKF:
         self.stack = stack
         self.layout: StateLayout = stack.layout
         self.n = n = stack.n_x
-        self._aug = n > N_X
         self._eye = np.eye(n)
         self._phi_flat = _phi_flat(n)
         self.q_diag = np.array(q_diag, dtype=float)

@@ -159,6 +159,7 @@ class FTCEKF:
         self.skipped: tuple[bool, ...] = (False,) * 12
         # bias states held until bias_learning_start_s (FilterTuning)
         self._hold_until_s: float | None = None
+        self._hold_mask: np.ndarray | None = None
         hold = np.ones(lay.n)
         for b in ("gyro_bias", "mag_bias"):
             o = lay.offset(b)
@@ -866,10 +867,10 @@ class FTCEKF:
             self._dt_s = None if state["dt_s"] is None else float(state["dt_s"])
             self._set_ft_state(state["ft"])
             hold = state.get("hold_until_s")
-            if hold is not None and not hasattr(self, "_hold_mask"):
+            if hold is not None and self._hold_mask is None:
                 raise ValueError("estimator state: bias states held, but this estimator has none")
             self._hold_until_s = None if hold is None else float(hold)
-            if hasattr(self, "_hold_mask"):
+            if self._hold_mask is not None:
                 self._set_hold(hold is not None)
         except (KeyError, TypeError) as exc:
             raise ValueError(f"malformed estimator state: {exc!r}") from exc
