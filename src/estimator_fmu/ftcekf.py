@@ -160,11 +160,7 @@ class FTCEKF:
         # bias states held until bias_learning_start_s (FilterTuning)
         self._hold_until_s: float | None = None
         self._hold_mask: np.ndarray | None = None
-        hold = np.ones(lay.n)
-        for b in ("gyro_bias", "mag_bias"):
-            o = lay.offset(b)
-            if o is not None:
-                hold[o:o + 3] = 0.0
+        hold = np.array(lay.mask_without(("gyro_bias", "mag_bias")))
         if hold.min() == 0.0 and tuning.bias_learning_start_s > 0.0:
             self._hold_until_s = tuning.bias_learning_start_s
             self._hold_mask = hold

@@ -313,6 +313,7 @@ class FTCEKF(ProjectSlave):
                   description="factor on all Table 4 friction/drag coefficients (Kfa*, Kfd*) in the "
                               "filter's model; 1 = Table 4")
         self.core: FTCEKFCore | None = None
+        self._aug_names: list[str] = []
         self._logged: set[str] = set()
         self._t_origin_s: float | None = None
 
@@ -426,6 +427,7 @@ class FTCEKF(ProjectSlave):
 
     def on_initialize(self) -> None:
         self.core = self._build()
+        self._aug_names = self.core.layout.state_names({b: v[0] for b, v in _AUG_OUT.items()})
         self._logged = set()
         self._t_origin_s = None
         self._publish()
@@ -451,9 +453,8 @@ class FTCEKF(ProjectSlave):
         d.update(zip(_FT_OUT_NAMES, core.sensor_outputs()))
         self.active_sensors = core.active_sensors
         self.handover_reason = int(core.handover_reason)
-        if core.layout.augmented:
-            for block, (x, _sd) in core.augmented_estimate().items():
-                d.update(zip(_AUG_OUT[block][0], x))
+        if self._aug_names:          # the augmented states, in state order after the 12
+            d.update(zip(self._aug_names, core.active.x.tolist()[12:]))
 
     # ------------------------------------------------------------------ step
     def on_step(self, t_s: float, h_s: float) -> bool:

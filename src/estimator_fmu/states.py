@@ -56,6 +56,19 @@ class StateLayout:
     def augmented(self) -> bool:
         return self.n > N_BASE
 
+    def mask_without(self, blocks) -> list[float]:
+        """n values: 0.0 on the states of ``blocks`` (those switched on), 1.0 elsewhere."""
+        m = [1.0] * self.n
+        for b in blocks:
+            o = self.offset(b)
+            if o is not None:
+                m[o:o + BLOCK_SIZES[b]] = [0.0] * BLOCK_SIZES[b]
+        return m
+
+    def state_names(self, names: dict) -> list[str]:
+        """The augmented states' names in state order, from ``{block: (name per state, ...)}``."""
+        return [n for b in self.blocks() for n in names[b]]
+
     def offset(self, block: str) -> int | None:
         """First state index of ``block``, None when it is off."""
         o = N_BASE
