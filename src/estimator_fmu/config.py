@@ -238,6 +238,9 @@ def resolve_r(r_preset: str, noise_profile: str, given: dict,
 #: per-step process noise of the augmented blocks (FilterTuning fields), in StateLayout block order
 AUGMENTED_Q: tuple[str, ...] = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag")
 #: their initial variances
+#: FilterTuning fields of the process model's airframe (plant_fmu.airframe)
+PROCESS_AIRFRAME: tuple[str, ...] = ("process_rotor_drag_kd", "process_inflow_kz", "process_rotor_radius_m",
+                                     "process_rotor_k_eta")
 AUGMENTED_P0: tuple[str, ...] = ("P0_gyro_bias", "P0_mag_bias", "P0_dist_torque", "P0_dist_force", "P0_drag")
 
 
@@ -286,6 +289,14 @@ class FilterTuning:
     Q_drag, P0_drag : float
         [(1/s)^2] per step (a 1e-3 1/s step) and initially (1 1/s sigma; the recommended
         airframe's rotor drag is about 0.45 1/s).
+    process_rotor_drag_kd, process_inflow_kz, process_rotor_radius_m, process_rotor_k_eta : float
+        The process model's airframe (plant_fmu.airframe.Airframe, the plant's coefficients
+        of the same name): rotor drag [kg/rad], axial inflow [kg/rad], the rotor radius for
+        translational lift [m] (each 0 = off, the paper's model) and the rotor thrust
+        coefficient that gives the rotor speeds [N.s^2/rad^2].  With any of the first three
+        on, the filters predict with the true plant's airframe code (no motor lag, still
+        air) and its analytic Jacobian; the drag state is then refused (the same force
+        twice).  :meth:`process_airframe` gives the Airframe.
     bias_learning_start_s : float
         [s] the bias states take no correction before this time (their Kalman gain rows
         are zero): while the attitude converges from X0 (the paper's 60 deg yaw error) the
@@ -318,6 +329,10 @@ class FilterTuning:
     drag_state: bool = False
     Q_drag: float = 1e-6
     P0_drag: float = 1.0
+    process_rotor_drag_kd: float = 0.0
+    process_inflow_kz: float = 0.0
+    process_rotor_radius_m: float = 0.0
+    process_rotor_k_eta: float = 5.57e-6
     bias_learning_start_s: float = 5.0
 
     def __post_init__(self) -> None:
@@ -330,6 +345,18 @@ class FilterTuning:
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ConfigError(name, f"must be True or False, got {getattr(self, name)!r}")
             object.__setattr__(self, name, bool(getattr(self, name)))
+        for name in PROCESS_AIRFRAME:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+                raise ConfigError(name, f"must be a real number, got {v!r}")
+        try:
+            af = self.process_airframe()
+        except ValueError as e:
+            raise ConfigError("process_airframe", str(e)) from None
+        if af.active and self.drag_state:
+            raise ConfigError("drag_state", "the drag state and the process model's rotor drag "
+                              "(process_rotor_drag_kd, process_inflow_kz, process_rotor_radius_m) model "
+                              "the same force; switch one off")
         try:
             x0 = tuple(self.X0)
         except TypeError:
@@ -351,6 +378,13 @@ class FilterTuning:
         kw = dict(Q1=q1, Q2=q2, Q3=q3, Q4=q4)
         kw.update(overrides)
         return cls(**kw)
+
+    def process_airframe(self):
+        """The process model's :class:`plant_fmu.airframe.Airframe` (no motor lag)."""
+        from plant_fmu.airframe import Airframe
+        return Airframe(rotor_drag_kd=float(self.process_rotor_drag_kd), inflow_kz=float(self.process_inflow_kz),
+                        rotor_radius_m=float(self.process_rotor_radius_m),
+                        rotor_k_eta=float(self.process_rotor_k_eta))
 
     def layout(self):
         """The filters' :class:`~estimator_fmu.states.StateLayout`."""

@@ -37,11 +37,13 @@ import numpy as np
 from scipy.linalg.lapack import dposv
 
 from plant_fmu.dynamics import JAC_COLS, JAC_CONST_COLS, JAC_CONST_ROWS, JAC_ROWS, QuadrotorModel, wrap_angle
+from plant_fmu.airframe import AF_JAC_COLS, AF_JAC_ROWS, NO_AIRFRAME, Airframe, AirframeRates, airframe_rk4
 from estimator_fmu.measurement import MeasurementStack
 from estimator_fmu.states import N_BASE, StateLayout
 
 N_X = N_BASE
 _HALF = np.array(0.5)
+_STILL_AIR = (0.0, 0.0, 0.0)    # the filter knows no wind
 
 
 def _phi_flat(n: int) -> np.ndarray:
@@ -80,6 +82,12 @@ class CEKF:
         Initial estimate X_bar_0 [rad, rad/s, m, m/s] (augmented states 0 if omitted).
     p0 : float or array_like, shape (n, n)
         Initial covariance P_bar_0 (a scalar means p0 * I).
+    airframe : plant_fmu.airframe.Airframe
+        Airframe effects in the process model (rotor drag, inflow, translational lift;
+        no motor lag): f is then the true plant's :class:`~plant_fmu.airframe.AirframeRates`
+        in still air, integrated by the plant's :func:`~plant_fmu.airframe.airframe_rk4`
+        (one step), and Phi carries their analytic Jacobian terms.  Off by default (the
+        paper's eqs. (1)-(4)); incompatible with the drag state, which models the same force.
 
     Attributes
     ----------
@@ -99,7 +107,8 @@ class CEKF:
         False once x or P has become non-finite (the filter then stops changing).
     """
 
-    def __init__(self, model: QuadrotorModel, stack: MeasurementStack, q_diag, x0, p0=0.1) -> None:
+    def __init__(self, model: QuadrotorModel, stack: MeasurementStack, q_diag, x0, p0=0.1,
+                 airframe: Airframe = NO_AIRFRAME) -> None:
         m = stack.n_rows
         self.model = model
         self.stack = stack
@@ -135,6 +144,22 @@ class CEKF:
         self._d_xi = self.layout.offset("dist_force")
         self._drag = self.layout.offset("drag")
         self._additive = self._d_xi is not None or self._drag is not None
+        #: the process model's airframe effects (plant_fmu.airframe; none by default: eqs. (1)-(4))
+        self.airframe = airframe
+        self._aero = None
+        if airframe.active:
+            if airframe.tau_motor_s > 0.0:
+                raise ValueError("airframe: the filter's process model has no motor lag (tau_motor_s must be 0)")
+            if self._drag is not None:
+                raise ValueError("airframe: the drag state and an airframe with rotor drag in the process "
+                                 "model both model the drag; use one")
+            self._aero = AirframeRates(model, airframe)
+            af_flat = [i * n + j for i in AF_JAC_ROWS for j in AF_JAC_COLS]
+            jac = self._phi_flat.tolist()
+            union = sorted(set(jac) | set(af_flat))
+            self._afu_flat = np.array(union, dtype=np.intp)     # every Phi entry the airframe step puts
+            self._afu_jac = np.array([union.index(i) for i in jac], dtype=np.intp)
+            self._afu_af = np.array([union.index(i) for i in af_flat], dtype=np.intp)
         if self._drag is not None:
             c = self._drag
             # Phi entries the drag state makes state-dependent: (9, 9), (10, 10), (6, 9), (7, 10)
@@ -190,6 +215,11 @@ class CEKF:
                     self._Phi[rows + 3 + i, d + i] = dt_s              # rate / velocity
         if self._drag is not None:
             self._drag_base = self._Phi.take(self._drag_flat[:4]).tolist()
+        if self._aero is not None:
+            # Phi's constant part at the entries the airframe step puts (0 at the paper's
+            # state-dependent ones, which jacobian_entries gives whole)
+            self._afu_const = self._Phi.take(self._afu_flat)
+            self._afu_const[self._afu_jac] = 0.0
         self._phi_dt = dt_s
 
     # ------------------------------------------------------------------ predict
@@ -210,13 +240,16 @@ class CEKF:
             self._set_phi_constants(dt_s)
         try:
             ob = model.omega_bar(u1, u2, u3, u4)
-            # eq. (38): Phi_k = I + Ts df/dX evaluated at X_hat_k (before x is overwritten);
-            # only the state-dependent entries change: Phi_ij = Ts J_ij (+ 1 on the diagonal)
-            Phi.put(self._phi_flat, model.jacobian_entries(s[0], s[1], s[2], s[3], s[4], s[5], u1, ob, dt_s, 1.0))
-            if self._drag is not None:
-                self._put_drag_phi(s[9], s[10], dt_s)
-            # eq. (36): X_bar_{k+1} = f(X_hat_k, U_k), one RK4 step of the plant model over Ts
-            s = model.rk4_tuple(s, (u1, u2, u3, u4), dt_s, 1)
+            if self._aero is not None:
+                s = self._predict_airframe(s, (u1, u2, u3, u4), ob, dt_s)
+            else:
+                # eq. (38): Phi_k = I + Ts df/dX evaluated at X_hat_k (before x is overwritten);
+                # only the state-dependent entries change: Phi_ij = Ts J_ij (+ 1 on the diagonal)
+                Phi.put(self._phi_flat, model.jacobian_entries(s[0], s[1], s[2], s[3], s[4], s[5], u1, ob, dt_s, 1.0))
+                if self._drag is not None:
+                    self._put_drag_phi(s[9], s[10], dt_s)
+                # eq. (36): X_bar_{k+1} = f(X_hat_k, U_k), one RK4 step of the plant model over Ts
+                s = model.rk4_tuple(s, (u1, u2, u3, u4), dt_s, 1)
         except (ValueError, OverflowError):     # math.cos(inf) etc.: the estimate has diverged
             self.healthy = False
             return
@@ -235,6 +268,19 @@ class CEKF:
         self._linearized = False
         if not math.isfinite(float(np.dot(self._xP, self._ones))):     # _check_health()
             self.healthy = False
+
+    def _predict_airframe(self, s: list, u: tuple, ob: float, dt_s: float) -> tuple:
+        """eqs. (36), (38) with the airframe effects in the process model: the plant's own
+        airframe step (:func:`plant_fmu.airframe.airframe_rk4`, one RK4 step, still air)
+        and Phi = I + Ts df/dX with the airframe's analytic terms
+        (:meth:`plant_fmu.airframe.AirframeRates.jacobian_terms`)."""
+        g, extra = self._aero.jacobian_terms(s, u)
+        vals = self._afu_const.copy()
+        vals[self._afu_jac] += self.model.jacobian_entries(s[0], s[1], s[2], s[3], s[4], s[5], u[0] * g, ob,
+                                                           dt_s, 1.0)
+        vals[self._afu_af] += dt_s * extra
+        self._Phi.put(self._afu_flat, vals)
+        return airframe_rk4(self._aero, tuple(s), u, u, dt_s, 1, _STILL_AIR)[0]
 
     def _put_drag_phi(self, vx: float, vy: float, dt_s: float) -> None:
         """Phi entries of the drag term -c_d (vx, vy) (exact derivatives of :meth:`_disturb`'s)."""

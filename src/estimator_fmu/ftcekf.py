@@ -119,10 +119,11 @@ class FTCEKF:
         self._m_e = m_e
         self.layout = lay = tuning.layout()
         p0 = tuning.p0()
+        self.process_airframe = af = tuning.process_airframe()
         self.cekf1 = CEKF(self.model, MeasurementStack(CEKF1_CHANNELS, r, tuning.gyro_model, m_e, lay),
-                          q, tuning.X0, p0)
+                          q, tuning.X0, p0, af)
         self.cekf2 = (CEKF(self.model, MeasurementStack(CEKF2_CHANNELS, r, tuning.gyro_model, m_e, lay),
-                           q, tuning.X0, p0) if scenario == "ftcekf" else None)
+                           q, tuning.X0, p0, af) if scenario == "ftcekf" else None)
         if not isinstance(detector, DetectorConfig):
             raise ValueError(f"detector must be a DetectorConfig, got {type(detector).__name__}")
         self.noise_profile = str(noise_profile)
@@ -690,7 +691,7 @@ class FTCEKF:
         ks, j = min(snaps)
         if self._scratch is None:
             f1 = self.cekf1
-            self._scratch = CEKF(self.model, f1.stack, f1.q_diag, f1.x, 1.0)
+            self._scratch = CEKF(self.model, f1.stack, f1.q_diag, f1.x, 1.0, f1.airframe)
         f = self._scratch
         f.learn_mask = self.cekf1.learn_mask
         boff = self._blk["A"][1]

@@ -17,8 +17,9 @@ from fmi_support.slave_base import ProjectSlave, SlaveError
 from plant_fmu.slave import check_declared
 from plant_fmu.params import STATE_DESCRIPTIONS, STATE_NAMES, STATE_UNITS, QuadrotorParams, TABLE4
 from sensors_fmu.models import NOISE_PROFILES
+from plant_fmu.airframe import AIRFRAME_DESCRIPTIONS, AIRFRAME_UNITS
 from estimator_fmu.config import (DETECTOR_MODES, GYRO_MODELS, MONITORED_SENSORS, PAPER_W_SOURCES,
-                                  PROFILE_CALIBRATION_S, Q_PRESETS, R_NAMES, SCENARIOS, X0_PAPER, ConfigError,
+                                  PROCESS_AIRFRAME, PROFILE_CALIBRATION_S, Q_PRESETS, R_NAMES, SCENARIOS, X0_PAPER, ConfigError,
                                   DetectorConfig, FaultToleranceConfig, FilterTuning, SensorTestConfig, resolve_r)
 from estimator_fmu.delay import MAX_LATENCY_STEPS, DelayedFusion
 from estimator_fmu.ftcekf import HANDOVER_REASONS, SENSOR_BITS, FTCEKF as FTCEKFCore
@@ -205,6 +206,11 @@ class FTCEKF(ProjectSlave):
         self.real("bias_learning_start_s", "parameter", unit="s", min=0.0, start=_TUNING.bias_learning_start_s,
                   description="the bias states (gyro_bias_states, mag_bias_states) take no correction before "
                               "this time [s]: the attitude converges from X0 first")
+        for name in PROCESS_AIRFRAME:
+            base = name[len("process_"):]
+            self.real(name, "parameter", unit=AIRFRAME_UNITS[base], min=0.0, start=getattr(_TUNING, name),
+                      description=f"the filters' process model (the plant's airframe code, no motor lag, still "
+                                  f"air): {AIRFRAME_DESCRIPTIONS[base]}")
         for switch, words, blocks in _AUG_PARAMS:
             self.boolean(switch, "parameter", start=False,
                          description=f"augment both filters with {words} (estimator_fmu.states); off in the paper")
@@ -363,6 +369,7 @@ class FTCEKF(ProjectSlave):
                                    gyro_bias_states=bool(self.gyro_bias_states),
                                    mag_bias_states=bool(self.mag_bias_states))
             aug = {"bias_learning_start_s": float(self.bias_learning_start_s)}
+            aug.update({n: float(getattr(self, n)) for n in PROCESS_AIRFRAME})
             for switch, _words, blocks in _AUG_PARAMS:
                 aug[switch] = bool(getattr(self, switch))
                 for qn, pn, _unit, _what in blocks:

@@ -1,9 +1,12 @@
 """Airframe effects of a real quadrotor that eqs. (1)-(4) lack: rotor drag,
 induced inflow, translational lift and first-order motor lag (docs/airframe.md).
 
-These are properties of the TRUE plant only.  The estimator's process model
-(:class:`plant_fmu.dynamics.QuadrotorModel`, eq. (36)) keeps the paper's model:
-nothing here changes what that class computes.  :class:`plant_fmu.plant.PlantCore`
+These are properties of the true plant.  The estimator's process model
+(:class:`plant_fmu.dynamics.QuadrotorModel`, eq. (36)) keeps the paper's model
+unless its tuning gives it the airframe's coefficients (FilterTuning.process_*):
+it then predicts with :class:`AirframeRates` and :func:`airframe_rk4`, the same
+code, and linearizes with :meth:`AirframeRates.jacobian_terms`.  Nothing here
+changes what QuadrotorModel computes.  :class:`plant_fmu.plant.PlantCore`
 integrates with :func:`airframe_rk4` only when an :class:`Airframe` has an effect
 switched on; with all of them off (the default) the plant takes its old path,
 bit for bit.
@@ -36,7 +39,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from plant_fmu.dynamics import QuadrotorModel, _accelerations
+import numpy as np
+
+from plant_fmu.dynamics import JAC_COLS, JAC_ROWS, QuadrotorModel, _accelerations
 
 #: recommended coefficients (docs/airframe.md gives the sources)
 RECOMMENDED = {
@@ -102,9 +107,16 @@ AIRFRAME_DESCRIPTIONS: dict[str, str] = {
 def lift_gain(mu: float) -> float:
     """Translational-lift thrust ratio tau = sqrt(y), y^3 - mu^2 y - 1 = 0 (module doc).
 
-    ``mu`` is the edgewise airspeed over the hover induced velocity [1].  Newton's
-    method from y = 1 + mu (an upper bound, f convex above the root) decreases
-    monotonically to the root.
+    ``mu`` is the edgewise airspeed over the hover induced velocity [1].
+    """
+    return math.sqrt(lift_root(mu))
+
+
+def lift_root(mu: float) -> float:
+    """The real root y > 0 of y^3 - mu^2 y - 1 = 0 (tau = sqrt(y), :func:`lift_gain`).
+
+    Newton's method from y = 1 + mu (an upper bound, f convex above the root)
+    decreases monotonically to the root.
     """
     if mu == 0.0:
         return 1.0
@@ -115,7 +127,7 @@ def lift_gain(mu: float) -> float:
         y -= step
         if step <= 4e-16 * y:
             break
-    return math.sqrt(y)
+    return y
 
 
 class AirframeRates:
@@ -177,6 +189,83 @@ class AirframeRates:
             ay += r[3] * fx + r[4] * fy + r[5] * fz
             az += r[6] * fx + r[7] * fy + r[8] * fz
         return (s[3], s[4], s[5], pd, qd, rd, s[9], s[10], s[11], ax, ay, az)
+
+
+    def jacobian_terms(self, s, u: tuple) -> tuple[float, np.ndarray]:
+        """What the airframe adds to the paper's df/dX (eq. (38)) at ``s``, ``u``, in still air.
+
+        :meth:`rates` is eqs. (1)-(4) with the thrusts u1, u2, u3 scaled by the lift
+        ratio g(X) plus the drag and inflow acceleration a_d(X).  Its Jacobian is the
+        paper's one taken at the thrust g u1 (:meth:`QuadrotorModel.jacobian_entries`
+        with ``u1 * g``) plus the terms returned here: ``(g, extra)``, ``extra`` of shape
+        (30,) the entries at :data:`AF_JAC_ROWS` x :data:`AF_JAC_COLS` (row major), i.e.
+
+        * rows 3, 4 (roll, pitch accelerations): b1 u2 dg/dX, b2 u3 dg/dX;
+        * rows 9-11 (accelerations): (u1 / m) R e3 dg/dX + da_d/dX,
+
+        in the columns of the angles and the velocities (the only ones g and a_d depend
+        on).  With v_b = R^T v and s_w = sum_i w_i / m, a_d = -s_w R K v_b, K = diag(k_d,
+        k_d, k_z), so da_d/dv = -s_w R K R^T and da_d/d(angle_j) = -s_w (R_j K v_b +
+        R K R_j^T v), R_j = dR/d(angle_j) of eq. (25).  The lift ratio g = sqrt(y(mu)),
+        mu = |v_b,xy| / v_h: dg/dv_b = sqrt(y) / (3 y^2 - mu^2) (v_bx, v_by, 0) / v_h^2
+        (implicit differentiation of y^3 - mu^2 y - 1 = 0, smooth at mu = 0), and
+        dg/dX = dg/dv_b dv_b/dX.
+        """
+        u1, u2, u3, u4 = u
+        phi, theta, psi = s[0], s[1], s[2]
+        cf, sf = math.cos(phi), math.sin(phi)
+        ct, st = math.cos(theta), math.sin(theta)
+        cp, sp = math.cos(psi), math.sin(psi)
+        R = np.array(((ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp),     # eq. (25)
+                      (ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp),
+                      (-st, sf * ct, cf * ct)))
+        dR = np.array((((0.0, R[0, 2], -R[0, 1]), (0.0, R[1, 2], -R[1, 1]), (0.0, R[2, 2], -R[2, 1])),
+                       ((-st * cp, sf * ct * cp, cf * ct * cp), (-st * sp, sf * ct * sp, cf * ct * sp),
+                        (-ct, -sf * st, -cf * st)),
+                       ((-R[1, 0], -R[1, 1], -R[1, 2]), (R[0, 0], R[0, 1], R[0, 2]), (0.0, 0.0, 0.0))))
+        v = np.array((s[9], s[10], s[11]))
+        vb = R.T @ v
+        dvb = np.empty((3, 6))                   # dv_b / d(phi, theta, psi, vx, vy, vz)
+        dvb[:, :3] = (dR.transpose(0, 2, 1) @ v).T
+        dvb[:, 3:] = R.T
+        J = np.zeros((5, 6))                     # rows 3, 4, 9, 10, 11
+        g = 1.0
+        if self._tl and u1 > 0.0:
+            vh2 = 0.25 * u1 * self._inv_2rhoA    # v_h^2 [m^2/s^2]
+            mu = math.hypot(vb[0], vb[1]) / math.sqrt(vh2)
+            y = lift_root(mu)
+            g = math.sqrt(y)
+            k = g / ((3.0 * y * y - mu * mu) * vh2)
+            dg = k * (vb[0] * dvb[0] + vb[1] * dvb[1])          # dg/dX, (6,)
+            b1, b2 = self.model._c[11], self.model._c[12]
+            J[0] = b1 * u2 * dg
+            J[1] = b2 * u3 * dg
+            J[2:] = (u1 * self._inv_m) * np.outer(R[:, 2], dg)
+        if self._kd > 0.0 or self._kz > 0.0:
+            w1, w2, w3, w4 = self.model.rotor_speeds(u1, u2, u3, u4)
+            sw = self._w_scale * (w1 + w2 + w3 + w4) * self._inv_m
+            K = np.array((self._kd, self._kd, self._kz))
+            # a_d = -sw R (K v_b): d/dX = -sw (dR/dX (K v_b) + R K dv_b/dX)
+            J[2:, :3] -= sw * (dR @ (K * vb)).T
+            J[2:] -= sw * (R * K) @ dvb
+        return g, J.ravel()
+
+    def jacobian(self, s, u: tuple) -> np.ndarray:
+        """Analytic d(:meth:`rates`)/dX, shape (12, 12), in still air (for tests and users;
+        the filter puts the same entries into Phi, :class:`estimator_fmu.ekf.CEKF`)."""
+        u1, u2, u3, u4 = u
+        g, extra = self.jacobian_terms(s, u)
+        J = self.model.jacobian(np.asarray(s, dtype=float), np.array((u1 * g, u2, u3, u4)))
+        # Omega_bar (eq. (3)) is taken at the commanded u, as rates() does
+        ob = self.model.omega_bar(u1, u2, u3, u4)
+        J[JAC_ROWS, JAC_COLS] = self.model.jacobian_entries(s[0], s[1], s[2], s[3], s[4], s[5], u1 * g, ob)
+        J[np.ix_(AF_JAC_ROWS, AF_JAC_COLS)] += extra.reshape(5, 6)
+        return J
+
+
+#: rows and columns of :meth:`AirframeRates.jacobian_terms`' entries (row major)
+AF_JAC_ROWS = (3, 4, 9, 10, 11)
+AF_JAC_COLS = (0, 1, 2, 9, 10, 11)
 
 
 def lagged_input(u_cmd: tuple, u0: tuple, t_s: float, tau_s: float) -> tuple:

@@ -227,6 +227,10 @@ class RunParams:
     inflow_kz: float = -1.0          # kg/rad, axial induced inflow per rotor per (rad/s) per (m/s)
     rotor_radius_m: float = -1.0     # m, rotor radius of the translational lift
     tau_motor_s: float = -1.0        # s, first-order motor lag time constant
+    #: the filters' process model: "off" (the paper's eqs. (1)-(4)) or "nominal": the true
+    #: plant's airframe coefficients above, as identified on the nominal vehicle (without
+    #: drag_factor's mismatch; no motor lag), in FilterTuning.process_*
+    estimator_airframe: str = "off"
 
     # ------------------------------------------------------------ derived
     @property
@@ -317,6 +321,7 @@ class RunParams:
                          gps_latency_fused_s=self.latency_gps_steps * self.step_size_s,
                          gyro_bias_states=self.gyro_bias_states, mag_bias_states=self.mag_bias_states)
         aug = {n: float(getattr(self, n)) for n in _AUG_OPTIONAL if getattr(self, n) is not None}
+        aug.update(self.process_airframe_values())
         return FilterTuning(Q1=q[0], Q2=q[1], Q3=q[2], Q4=q[3], R1=r[0], R2=r[1], R3=r[2], R4=r[3],
                             gyro_model=self.gyro_model, gyro_bias_states=self.gyro_bias_states,
                             mag_bias_states=self.mag_bias_states, disturbance_states=self.disturbance_states,
@@ -366,6 +371,15 @@ class RunParams:
         vals["rotor_drag_kd"] *= self.drag_factor
         vals["inflow_kz"] *= self.drag_factor
         return replace(NO_AIRFRAME, **vals)
+
+    def process_airframe_values(self) -> dict:
+        """FilterTuning.process_* of ``estimator_airframe`` ({} for "off"): the nominal
+        vehicle's rotor drag, inflow and rotor radius (no drag_factor, no motor lag)."""
+        if self.estimator_airframe == "off":
+            return {}
+        nominal = replace(self, drag_factor=1.0).airframe_config()
+        return {"process_" + n: float(getattr(nominal, n))
+                for n in ("rotor_drag_kd", "inflow_kz", "rotor_radius_m", "rotor_k_eta")}
 
     def loop_config(self):
         """The :class:`cosim.flight.coreloop.LoopConfig` of this run (validates every value)."""
@@ -429,6 +443,7 @@ class RunParams:
                    latency_gps_steps=int(self.latency_gps_steps))
         if not self.quantized_stuck:
             est.update(lsb_gyro_rad_s=0.0, lsb_mag_uT=0.0)
+        est.update(self.process_airframe_values())
         if tun.layout().augmented:
             est.update(gyro_bias_states=tun.gyro_bias_states, mag_bias_states=tun.mag_bias_states,
                        disturbance_states=tun.disturbance_states, drag_state=tun.drag_state,
@@ -459,7 +474,7 @@ _CHOICES: dict[str, tuple] = {
     "fault2_sensor": FAULT_SENSORS, "fault2_mode": FAULT_MODES, "fault_tolerance": FT_MODES,
     "feedback": FEEDBACKS, "q_preset": tuple(Q_PRESETS), "r_preset": R_PRESETS, "detector_mode": DETECTOR_MODES,
     "paper_w_source": PAPER_W_SOURCES, "monitor_mode": ("none",) + tuple(DETECTOR_MODES),
-    "airframe": AIRFRAME_PRESETS,
+    "airframe": AIRFRAME_PRESETS, "estimator_airframe": ("off", "nominal"),
 }
 _POSITIVE = {"duration_s", "step_size_s", "mass_factor", "inertia_factor", "gust_tau_s",
              "Q1", "Q2", "Q3", "Q4", "R1", "R2", "R3", "R4", "mu", "rho"}
@@ -527,7 +542,7 @@ def check_value(name: str, value: Any, where: str) -> Any:
 #: still resumes and --verify-fmu still compares its records.  to_dict keeps every key.
 _HASH_OMIT_AT_DEFAULT = (("airframe",) + AIRFRAME_OVERRIDES
                          + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state",
-                            "keep_last_attitude")
+                            "keep_last_attitude", "estimator_airframe")
                          + _AUG_OPTIONAL)
 
 

@@ -1,0 +1,136 @@
+"""The airframe in the filters' process model (FilterTuning.process_*, issue 14): the
+analytic Jacobian of the airframe rates against central differences, the CEKF's
+prediction and Phi against the plant's airframe step, the paper's filter untouched when
+every coefficient is 0, and the parameters through FilterTuning, FTCEKF.fmu and campaigns."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from estimator_fmu.config import ConfigError, FilterTuning
+from estimator_fmu.ekf import CEKF
+from estimator_fmu.ftcekf import FTCEKF
+from estimator_fmu.measurement import CEKF2_CHANNELS, MeasurementStack
+from estimator_fmu.states import StateLayout
+from plant_fmu.airframe import NO_AIRFRAME, RECOMMENDED, Airframe, AirframeRates, airframe_rk4
+from plant_fmu.dynamics import QuadrotorModel
+
+from test_estimator_core import assert_jacobian_close, central_jacobian
+
+TS = 0.01
+NO_LAG = {k: v for k, v in RECOMMENDED.items() if k != "tau_motor_s"}
+#: each effect alone, and all three
+AIRFRAMES = [Airframe(rotor_drag_kd=NO_LAG["rotor_drag_kd"]), Airframe(inflow_kz=NO_LAG["inflow_kz"]),
+             Airframe(rotor_radius_m=NO_LAG["rotor_radius_m"]), Airframe(**NO_LAG)]
+
+
+def _state(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    s = np.concatenate([rng.uniform(-0.5, 0.5, 3), rng.normal(0.0, 0.5, 3), rng.normal(0.0, 3.0, 3),
+                        rng.normal(0.0, 2.5, 3)])
+    return s
+
+
+U = (5.6, 0.02, -0.015, 0.003)
+
+
+@pytest.mark.parametrize("af", AIRFRAMES, ids=["drag", "inflow", "lift", "all"])
+def test_airframe_jacobian_against_central_differences(af):
+    rates = AirframeRates(QuadrotorModel(), af)
+    for seed in range(5):
+        s = _state(seed)
+        J = rates.jacobian(tuple(s), U)
+        Jn = central_jacobian(lambda v: np.array(rates.rates(tuple(v), U, (0.0, 0.0, 0.0))), s)
+        assert_jacobian_close(J, Jn)
+    # at rest, the lift's derivative is finite (smooth at mu = 0) and equal to the differences'
+    s = np.zeros(12)
+    Jn = central_jacobian(lambda v: np.array(rates.rates(tuple(v), U, (0.0, 0.0, 0.0))), s)
+    assert_jacobian_close(rates.jacobian(tuple(s), U), Jn)
+
+
+@pytest.mark.parametrize("af", AIRFRAMES, ids=["drag", "inflow", "lift", "all"])
+def test_cekf_predicts_with_the_plants_airframe_step_and_its_jacobian(af):
+    model = QuadrotorModel()
+    lay = StateLayout(mag_bias=True)
+    stack = MeasurementStack(CEKF2_CHANNELS, None, "body", layout=lay)
+    x0 = np.concatenate([_state(11), np.zeros(3)])
+    f = CEKF(model, stack, np.zeros(lay.n), x0, 1e-3, af)
+    P0 = f.P.copy()
+    f.predict(U, TS)
+    step = airframe_rk4(AirframeRates(model, af), tuple(x0[:12]), U, U, TS, 1, (0.0, 0.0, 0.0))[0]
+    np.testing.assert_array_equal(f.x[:12], step)        # the plant's own code, bit for bit
+    phi = np.eye(lay.n)
+    phi[:12, :12] += TS * AirframeRates(model, af).jacobian(tuple(x0[:12]), U)      # eq. (38)
+    np.testing.assert_allclose(f.P, phi @ P0 @ phi.T, rtol=1e-12, atol=1e-17)
+    # Phi's constant entries do not drift: a second step from the same point gives the same P
+    g = CEKF(model, stack, np.zeros(lay.n), x0, 1e-3, af)
+    g.predict(U, TS)
+    g.x = x0
+    g.P = P0
+    g.predict(U, TS)
+    np.testing.assert_array_equal(g.P, f.P)
+
+
+def test_process_airframe_reduces_to_the_paper_model_and_differs_when_on():
+    model = QuadrotorModel()
+    stack = MeasurementStack(CEKF2_CHANNELS, None, "body")
+    x0 = _state(3)
+    plain = CEKF(model, stack, np.zeros(12), x0, 1e-3)
+    zero = CEKF(model, stack, np.zeros(12), x0, 1e-3, Airframe())
+    on = CEKF(model, stack, np.zeros(12), x0, 1e-3, AIRFRAMES[-1])
+    for f in (plain, zero, on):
+        f.predict(U, TS)
+    assert FilterTuning().process_airframe() == NO_AIRFRAME and not FilterTuning().process_airframe().active
+    np.testing.assert_array_equal(zero.buffer, plain.buffer)
+    assert abs(on.x[9] - plain.x[9]) > 1e-4          # rotor drag at ~3 m/s changes the prediction
+
+
+def test_tuning_fields_build_the_airframe_and_refuse_bad_values():
+    t = FilterTuning(process_rotor_drag_kd=NO_LAG["rotor_drag_kd"], process_rotor_radius_m=0.1)
+    af = t.process_airframe()
+    assert (af.rotor_drag_kd, af.inflow_kz, af.rotor_radius_m, af.tau_motor_s) == (NO_LAG["rotor_drag_kd"], 0.0,
+                                                                                    0.1, 0.0)
+    est = FTCEKF(t)
+    assert est.cekf1.airframe == af and est.cekf2.airframe == af
+    with pytest.raises(ConfigError) as ei:
+        FilterTuning(process_inflow_kz=-1.0)
+    assert ei.value.field == "process_airframe" and "inflow_kz" in str(ei.value)
+    with pytest.raises(ConfigError) as ei:
+        FilterTuning(process_rotor_drag_kd=1e-4, drag_state=True)
+    assert ei.value.field == "drag_state"
+    with pytest.raises(ConfigError) as ei:
+        FilterTuning(process_rotor_k_eta="x")
+    assert ei.value.field == "process_rotor_k_eta"
+    with pytest.raises(ValueError, match="motor lag"):
+        CEKF(QuadrotorModel(), MeasurementStack(CEKF2_CHANNELS, None, "body"), np.zeros(12), np.zeros(12), 1e-3,
+             Airframe(tau_motor_s=0.02))
+
+
+def test_slave_parameters_reach_both_filters():
+    from fmi_support.slave_base import SlaveError
+    from estimator_fmu.slave import FTCEKF as Slave
+    from test_estimator_slave import make_slave
+    s = make_slave(process_rotor_drag_kd=1.19e-4, process_inflow_kz=2.32e-4, process_rotor_radius_m=0.1)
+    assert s.core.cekf1.airframe == Airframe(**NO_LAG) and s.core.cekf2.airframe == Airframe(**NO_LAG)
+    assert make_slave().core.cekf1.airframe == NO_AIRFRAME
+    bad = Slave(instance_name="est")
+    bad.process_rotor_drag_kd = -1.0
+    bad.enter_initialization_mode()
+    with pytest.raises(SlaveError) as ei:
+        bad.exit_initialization_mode()
+    assert "rotor_drag_kd" in str(ei.value)
+
+
+def test_campaign_estimator_airframe_is_the_nominal_vehicles():
+    from cosim.studies.campaign.params import make_params, params_hash
+    p = make_params({"airframe": "recommended", "tau_motor_s": 0.0, "drag_factor": 1.1,
+                     "estimator_airframe": "nominal"})
+    t = p.tuning()
+    assert t.process_rotor_drag_kd == NO_LAG["rotor_drag_kd"]        # not the plant's x 1.1
+    assert p.airframe_config().rotor_drag_kd == pytest.approx(1.1 * NO_LAG["rotor_drag_kd"])
+    assert (t.process_inflow_kz, t.process_rotor_radius_m) == (NO_LAG["inflow_kz"], NO_LAG["rotor_radius_m"])
+    assert p.scenario().parameters["FTCEKF"]["process_rotor_drag_kd"] == NO_LAG["rotor_drag_kd"]
+    off = make_params({"airframe": "recommended"})
+    assert off.tuning().process_airframe() == NO_AIRFRAME
+    assert "process_rotor_drag_kd" not in off.scenario().parameters["FTCEKF"]
+    assert params_hash(make_params({})) == params_hash(make_params({"estimator_airframe": "off"}))
