@@ -101,9 +101,53 @@ def test_tuning_fields_build_the_airframe_and_refuse_bad_values():
     with pytest.raises(ConfigError) as ei:
         FilterTuning(process_rotor_k_eta="x")
     assert ei.value.field == "process_rotor_k_eta"
-    with pytest.raises(ValueError, match="motor lag"):
-        CEKF(QuadrotorModel(), MeasurementStack(CEKF2_CHANNELS, None, "body"), np.zeros(12), np.zeros(12), 1e-3,
-             Airframe(tau_motor_s=0.02))
+    # a motor lag alone goes with the drag state (different forces)
+    assert FilterTuning(process_tau_motor_s=0.02, drag_state=True).process_airframe().tau_motor_s == 0.02
+
+
+def _commands(k: int) -> tuple:
+    """A command sequence that steps every input (the lag has something to follow)."""
+    return (4.9 + 1.5 * (k % 7 == 0), 0.02 * ((k // 3) % 2), -0.01 * ((k // 5) % 2), 0.002 * (k % 2))
+
+
+@pytest.mark.parametrize("af", [Airframe(tau_motor_s=0.02), Airframe(**RECOMMENDED)], ids=["lag", "all"])
+def test_motor_lag_the_filter_tracks_the_plants_applied_input(af):
+    """Without updates the filter's prediction is the plant's flight, its applied input the
+    plant's; Phi is taken at the applied input; the lag state survives get/set_state,
+    buffer copies (snapshots) and propagate()."""
+    from plant_fmu.plant import PlantConfig, PlantCore
+    model = QuadrotorModel()
+    stack = MeasurementStack(CEKF2_CHANNELS, None, "body")
+    x0 = _state(5)
+    x0[0:2] *= 0.2
+    plant = PlantCore(x0=x0, config=PlantConfig(n_substeps=1), airframe=af)
+    f = CEKF(model, stack, np.zeros(12), x0, 1e-3, af)
+    assert f.u_applied is None and f.buffer.size == 12 + 144 + 5
+    for k in range(30):
+        u = _commands(k)
+        if k == 20:
+            saved, snap = f.get_state(), f.buffer.copy()
+            ua, P_before, s_before = f.u_applied, f.P.copy(), f.x.copy()
+        f.predict(u, TS)
+        assert plant.step(u, TS).value == ""
+        # equal up to the round-off of the plant's psi wrap (it wraps every step, the filter
+        # only outside [-pi, pi))
+        np.testing.assert_allclose(f.x, plant.state, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(f.u_applied, plant.u_applied, rtol=1e-13, atol=1e-15)
+    # Phi of step 20: the Jacobian at the applied input of its start (not the command)
+    phi = np.eye(12) + TS * AirframeRates(model, af).jacobian(tuple(s_before), ua)
+    g = CEKF(model, stack, np.zeros(12), x0, 1e-3, af)
+    g.set_state(saved)
+    assert g.u_applied == ua
+    g.predict(_commands(20), TS)
+    np.testing.assert_allclose(g.P, phi @ P_before @ phi.T, rtol=1e-12, atol=1e-17)
+    h = CEKF(model, stack, np.zeros(12), x0, 1e-3, af)
+    h.buffer[:] = snap
+    end = h.propagate(h.x.tolist(), [_commands(k) for k in range(20, 30)], TS)
+    np.testing.assert_array_equal(end, f.x)
+    assert h.u_applied == ua                     # propagate changes nothing of the filter
+    with pytest.raises(ValueError, match="u_applied"):
+        h.set_state({k: v for k, v in saved.items() if k != "u_applied"})
 
 
 def test_slave_parameters_reach_both_filters():
@@ -128,7 +172,10 @@ def test_campaign_estimator_airframe_is_the_nominal_vehicles():
     t = p.tuning()
     assert t.process_rotor_drag_kd == NO_LAG["rotor_drag_kd"]        # not the plant's x 1.1
     assert p.airframe_config().rotor_drag_kd == pytest.approx(1.1 * NO_LAG["rotor_drag_kd"])
-    assert (t.process_inflow_kz, t.process_rotor_radius_m) == (NO_LAG["inflow_kz"], NO_LAG["rotor_radius_m"])
+    assert (t.process_inflow_kz, t.process_rotor_radius_m, t.process_tau_motor_s) == (
+        NO_LAG["inflow_kz"], NO_LAG["rotor_radius_m"], 0.0)
+    assert make_params({"airframe": "recommended", "estimator_airframe": "nominal"}).tuning().process_tau_motor_s \
+        == RECOMMENDED["tau_motor_s"]
     assert p.scenario().parameters["FTCEKF"]["process_rotor_drag_kd"] == NO_LAG["rotor_drag_kd"]
     off = make_params({"airframe": "recommended"})
     assert off.tuning().process_airframe() == NO_AIRFRAME

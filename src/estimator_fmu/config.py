@@ -240,7 +240,7 @@ AUGMENTED_Q: tuple[str, ...] = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q
 #: their initial variances
 #: FilterTuning fields of the process model's airframe (plant_fmu.airframe)
 PROCESS_AIRFRAME: tuple[str, ...] = ("process_rotor_drag_kd", "process_inflow_kz", "process_rotor_radius_m",
-                                     "process_rotor_k_eta")
+                                     "process_tau_motor_s", "process_rotor_k_eta")
 AUGMENTED_P0: tuple[str, ...] = ("P0_gyro_bias", "P0_mag_bias", "P0_dist_torque", "P0_dist_force", "P0_drag")
 
 
@@ -289,14 +289,15 @@ class FilterTuning:
     Q_drag, P0_drag : float
         [(1/s)^2] per step (a 1e-3 1/s step) and initially (1 1/s sigma; the recommended
         airframe's rotor drag is about 0.45 1/s).
-    process_rotor_drag_kd, process_inflow_kz, process_rotor_radius_m, process_rotor_k_eta : float
+    process_rotor_drag_kd, process_inflow_kz, process_rotor_radius_m, process_tau_motor_s, process_rotor_k_eta : float
         The process model's airframe (plant_fmu.airframe.Airframe, the plant's coefficients
         of the same name): rotor drag [kg/rad], axial inflow [kg/rad], the rotor radius for
-        translational lift [m] (each 0 = off, the paper's model) and the rotor thrust
-        coefficient that gives the rotor speeds [N.s^2/rad^2].  With any of the first three
-        on, the filters predict with the true plant's airframe code (no motor lag, still
-        air) and its analytic Jacobian; the drag state is then refused (the same force
-        twice).  :meth:`process_airframe` gives the Airframe.
+        translational lift [m], the motor lag time constant [s] (each 0 = off, the paper's
+        model) and the rotor thrust coefficient that gives the rotor speeds [N.s^2/rad^2].
+        With any of the first four on, the filters predict with the true plant's airframe
+        code (still air) and its analytic Jacobian, and track the applied input through the
+        lag from the commands; the drag state is then refused with rotor drag, inflow or
+        lift (the same force twice).  :meth:`process_airframe` gives the Airframe.
     bias_learning_start_s : float
         [s] the bias states take no correction before this time (their Kalman gain rows
         are zero): while the attitude converges from X0 (the paper's 60 deg yaw error) the
@@ -332,6 +333,7 @@ class FilterTuning:
     process_rotor_drag_kd: float = 0.0
     process_inflow_kz: float = 0.0
     process_rotor_radius_m: float = 0.0
+    process_tau_motor_s: float = 0.0
     process_rotor_k_eta: float = 5.57e-6
     bias_learning_start_s: float = 5.0
 
@@ -353,7 +355,7 @@ class FilterTuning:
             af = self.process_airframe()
         except ValueError as e:
             raise ConfigError("process_airframe", str(e)) from None
-        if af.active and self.drag_state:
+        if (af.rotor_drag_kd > 0.0 or af.inflow_kz > 0.0 or af.rotor_radius_m > 0.0) and self.drag_state:
             raise ConfigError("drag_state", "the drag state and the process model's rotor drag "
                               "(process_rotor_drag_kd, process_inflow_kz, process_rotor_radius_m) model "
                               "the same force; switch one off")
@@ -380,10 +382,11 @@ class FilterTuning:
         return cls(**kw)
 
     def process_airframe(self):
-        """The process model's :class:`plant_fmu.airframe.Airframe` (no motor lag)."""
+        """The process model's :class:`plant_fmu.airframe.Airframe`."""
         from plant_fmu.airframe import Airframe
         return Airframe(rotor_drag_kd=float(self.process_rotor_drag_kd), inflow_kz=float(self.process_inflow_kz),
                         rotor_radius_m=float(self.process_rotor_radius_m),
+                        tau_motor_s=float(self.process_tau_motor_s),
                         rotor_k_eta=float(self.process_rotor_k_eta))
 
     def layout(self):

@@ -11,8 +11,8 @@ horizon):
   ``latency_imu_steps``, GPS with ``latency_gps_steps``) and the input u;
 * the core steps to the horizon h = n - D with the input of h and the readings
   *valid at h* (received at h + latency), so each is fused at its time of validity;
-* the output is the core's estimate at h propagated to n through the same plant
-  model with the inputs of h + 1 .. n (state only; the sigma outputs are the
+* the output is the core's estimate at h propagated to n through the same process
+  model (:meth:`estimator_fmu.ekf.CEKF.propagate`) with the inputs of h + 1 .. n (state only; the sigma outputs are the
   horizon's, so they are D steps old).
 
 Everything the core reports (fault flags, statistics, detection times) is on its
@@ -109,10 +109,9 @@ class DelayedFusion:
             us = self._u                             # no reading yet: X0 over every input so far
             self.skipped_names = ()
         s = core.x_hat.tolist()
-        model = core.model
         try:
-            for uk in us:
-                s = model.rk4_tuple(s, uk, dt, 1)
+            # the active filter's process model (the paper's, or with the airframe: its lag state too)
+            s = core.active.propagate(s, us, dt)
         except (ValueError, OverflowError):
             s = [math.nan] * len(s)
         if not -math.pi <= s[2] < math.pi and math.isfinite(s[2]):

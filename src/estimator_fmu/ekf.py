@@ -83,11 +83,13 @@ class CEKF:
     p0 : float or array_like, shape (n, n)
         Initial covariance P_bar_0 (a scalar means p0 * I).
     airframe : plant_fmu.airframe.Airframe
-        Airframe effects in the process model (rotor drag, inflow, translational lift;
-        no motor lag): f is then the true plant's :class:`~plant_fmu.airframe.AirframeRates`
+        Airframe effects in the process model (rotor drag, inflow, translational lift,
+        motor lag): f is then the true plant's :class:`~plant_fmu.airframe.AirframeRates`
         in still air, integrated by the plant's :func:`~plant_fmu.airframe.airframe_rk4`
-        (one step), and Phi carries their analytic Jacobian terms.  Off by default (the
-        paper's eqs. (1)-(4)); incompatible with the drag state, which models the same force.
+        (one step), and Phi carries their analytic Jacobian terms.  A motor lag makes the
+        filter track the applied input (:attr:`u_applied`) from the commands, as the plant's
+        motors do.  Off by default (the paper's eqs. (1)-(4)); incompatible with the drag
+        state, which models the same force.
 
     Attributes
     ----------
@@ -122,11 +124,15 @@ class CEKF:
         self.r_diag = stack.r_diag
         self._Q = np.diag(self.q_diag)        # Q_k (eq. (37)), (n, n)
         self._R = np.diag(self.r_diag)        # R_k (eq. (40) / (43)), (m, m)
-        # x and P share one buffer: one reduction checks both for non-finite values
-        self._xP = np.zeros(n + n * n)
+        # x and P share one buffer: one reduction checks both for non-finite values.  With a
+        # motor lag in the process model the buffer ends with its state: the applied input
+        # (u1..u4) [N, N, N, N.m] and a flag (1.0 once the first command has set it), so that
+        # snapshots and copies of the buffer carry it.
+        self._lag = airframe.tau_motor_s > 0.0
+        self._xP = np.zeros(n + n * n + (5 if self._lag else 0))
         self._x = self._xP[:n]
         self._x12 = self._xP[:N_X]
-        self._P = self._xP[n:].reshape(n, n)
+        self._P = self._xP[n:n + n * n].reshape(n, n)
         x0a = np.array(x0, dtype=float)
         if x0a.shape == (N_X,) and n > N_X:
             x0a = np.concatenate([x0a, np.zeros(n - N_X)])
@@ -139,7 +145,8 @@ class CEKF:
             raise ValueError(f"p0: must be a finite scalar or ({n}, {n}) array")
         self._P[:] = p0a
         self._ones = np.ones(self._xP.size)
-        self._P_diag = self._xP[n::n + 1]     # view of diag(P)
+        self._P_diag = self._xP[n:n + n * n:n + 1]     # view of diag(P)
+        self._ua = self._xP[n + n * n:n + n * n + 4] if self._lag else None
         self._d_eta = self.layout.offset("dist_torque")
         self._d_xi = self.layout.offset("dist_force")
         self._drag = self.layout.offset("drag")
@@ -148,9 +155,8 @@ class CEKF:
         self.airframe = airframe
         self._aero = None
         if airframe.active:
-            if airframe.tau_motor_s > 0.0:
-                raise ValueError("airframe: the filter's process model has no motor lag (tau_motor_s must be 0)")
-            if self._drag is not None:
+            if self._drag is not None and (airframe.rotor_drag_kd > 0.0 or airframe.inflow_kz > 0.0
+                                           or airframe.rotor_radius_m > 0.0):
                 raise ValueError("airframe: the drag state and an airframe with rotor drag in the process "
                                  "model both model the drag; use one")
             self._aero = AirframeRates(model, airframe)
@@ -273,14 +279,49 @@ class CEKF:
         """eqs. (36), (38) with the airframe effects in the process model: the plant's own
         airframe step (:func:`plant_fmu.airframe.airframe_rk4`, one RK4 step, still air)
         and Phi = I + Ts df/dX with the airframe's analytic terms
-        (:meth:`plant_fmu.airframe.AirframeRates.jacobian_terms`)."""
-        g, extra = self._aero.jacobian_terms(s, u)
+        (:meth:`plant_fmu.airframe.AirframeRates.jacobian_terms`).
+
+        With a motor lag the input over the step is the lagged one, from the applied input
+        at the step's start (:attr:`u_applied`; the first command, as the plant's motors
+        start) towards the command ``u``; Phi is taken at the applied input."""
+        u0 = u
+        if self._lag:
+            ua = self._xP[-5:].tolist()
+            if ua[4] == 1.0:
+                u0 = (ua[0], ua[1], ua[2], ua[3])
+                ob = self.model.omega_bar(*u0)
+        g, extra = self._aero.jacobian_terms(s, u0)
         vals = self._afu_const.copy()
-        vals[self._afu_jac] += self.model.jacobian_entries(s[0], s[1], s[2], s[3], s[4], s[5], u[0] * g, ob,
+        vals[self._afu_jac] += self.model.jacobian_entries(s[0], s[1], s[2], s[3], s[4], s[5], u0[0] * g, ob,
                                                            dt_s, 1.0)
         vals[self._afu_af] += dt_s * extra
         self._Phi.put(self._afu_flat, vals)
-        return airframe_rk4(self._aero, tuple(s), u, u, dt_s, 1, _STILL_AIR)[0]
+        s, u_end = airframe_rk4(self._aero, tuple(s), u, u0, dt_s, 1, _STILL_AIR)
+        if self._lag:
+            self._xP[-5:] = u_end + (1.0,)
+        return s
+
+    @property
+    def u_applied(self) -> tuple | None:
+        """The process model's applied input (u1..u4) [N, N, N, N.m] after its motor lag, None
+        before the first prediction or without a motor lag (the command is then applied)."""
+        if not self._lag or self._xP[-1] != 1.0:
+            return None
+        return tuple(self._ua.tolist())
+
+    def propagate(self, s, inputs, dt_s: float) -> list:
+        """The state ``s`` (12,) pushed through the process model over ``inputs`` (each held
+        for ``dt_s`` [s]), from this filter's applied input; no covariance, nothing of the
+        filter changes (the delayed-fusion output, estimator_fmu.delay)."""
+        s = list(s)
+        if self._aero is None:
+            for u in inputs:
+                s = self.model.rk4_tuple(s, u, dt_s, 1)
+            return list(s)
+        ua = self.u_applied
+        for u in inputs:
+            s, ua = airframe_rk4(self._aero, tuple(s), u, u if ua is None else ua, dt_s, 1, _STILL_AIR)
+        return list(s)
 
     def _put_drag_phi(self, vx: float, vy: float, dt_s: float) -> None:
         """Phi entries of the drag term -c_d (vx, vy) (exact derivatives of :meth:`_disturb`'s)."""
@@ -429,7 +470,8 @@ class CEKF:
 
     @property
     def buffer(self) -> np.ndarray:
-        """x and P in one flat buffer, shape (n + n^2,) (156 for 12 states; a view; for snapshots)."""
+        """x and P in one flat buffer, shape (n + n^2,) (156 for 12 states; a view; for snapshots),
+        followed with a motor lag by its state (5 values, :meth:`_predict_airframe`)."""
         return self._xP
 
     def copy_from(self, other: "CEKF") -> None:
@@ -458,10 +500,14 @@ class CEKF:
     # ------------------------------------------------------------------ state
     def get_state(self) -> dict:
         """x, P and health flags as strict-JSON lists (exact float round trip;
-        non-finite values, possible only once unhealthy, as strings)."""
-        return {"x": [_enc(v) for v in self._x.tolist()],
-                "P": [[_enc(v) for v in row] for row in self._P.tolist()],
-                "healthy": bool(self.healthy), "update_ok": bool(self.update_ok)}
+        non-finite values, possible only once unhealthy, as strings); with a motor lag in
+        the process model, its state (applied input and flag)."""
+        out = {"x": [_enc(v) for v in self._x.tolist()],
+               "P": [[_enc(v) for v in row] for row in self._P.tolist()],
+               "healthy": bool(self.healthy), "update_ok": bool(self.update_ok)}
+        if self._lag:
+            out["u_applied"] = [_enc(v) for v in self._xP[-5:].tolist()]
+        return out
 
     def set_state(self, state: dict) -> None:
         """Restore :meth:`get_state`'s result."""
@@ -470,6 +516,11 @@ class CEKF:
         n = self.n
         if x.shape != (n,) or P.shape != (n, n):
             raise ValueError(f"CEKF state: x must be ({n},), P ({n}, {n}); got {x.shape}, {P.shape}")
+        if self._lag:
+            if len(state.get("u_applied", ())) != 5:
+                raise ValueError("CEKF state: the process model has a motor lag; the state must carry its "
+                                 "'u_applied' (5 values)")
+            self._xP[-5:] = [float(v) for v in state["u_applied"]]
         self._x[:] = x
         self._P[:] = P
         self.healthy = bool(state["healthy"])

@@ -228,8 +228,8 @@ class RunParams:
     rotor_radius_m: float = -1.0     # m, rotor radius of the translational lift
     tau_motor_s: float = -1.0        # s, first-order motor lag time constant
     #: the filters' process model: "off" (the paper's eqs. (1)-(4)) or "nominal": the true
-    #: plant's airframe coefficients above, as identified on the nominal vehicle (without
-    #: drag_factor's mismatch; no motor lag), in FilterTuning.process_*
+    #: plant's airframe coefficients above (motor lag included), as identified on the nominal
+    #: vehicle (without drag_factor's mismatch), in FilterTuning.process_*
     estimator_airframe: str = "off"
 
     # ------------------------------------------------------------ derived
@@ -374,12 +374,12 @@ class RunParams:
 
     def process_airframe_values(self) -> dict:
         """FilterTuning.process_* of ``estimator_airframe`` ({} for "off"): the nominal
-        vehicle's rotor drag, inflow and rotor radius (no drag_factor, no motor lag)."""
+        vehicle's rotor drag, inflow, rotor radius and motor lag (no drag_factor)."""
         if self.estimator_airframe == "off":
             return {}
         nominal = replace(self, drag_factor=1.0).airframe_config()
         return {"process_" + n: float(getattr(nominal, n))
-                for n in ("rotor_drag_kd", "inflow_kz", "rotor_radius_m", "rotor_k_eta")}
+                for n in ("rotor_drag_kd", "inflow_kz", "rotor_radius_m", "tau_motor_s", "rotor_k_eta")}
 
     def loop_config(self):
         """The :class:`cosim.flight.coreloop.LoopConfig` of this run (validates every value)."""
