@@ -21,9 +21,9 @@ SHORT = {"duration_s": 5.0, "fault_time_s": 4.0, "wind_x_m_s": 1.0}
 
 
 #: the keys added after the first campaign folders (airframe, augmented filter states)
-LATE_KEYS = AF_KEYS + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "keep_last_attitude", "estimator_airframe",
-                       "Q_gyro_bias",
-                       "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "bias_learning_start_s")
+LATE_KEYS = AF_KEYS + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "keep_last_attitude",
+                       "estimator_airframe", "wind_states", "Q_gyro_bias", "Q_mag_bias", "Q_dist_torque",
+                       "Q_dist_force", "Q_drag", "Q_wind", "bias_learning_start_s")
 
 
 def _old_style(d: dict) -> dict:

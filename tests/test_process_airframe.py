@@ -157,6 +157,9 @@ def test_slave_parameters_reach_both_filters():
     s = make_slave(process_rotor_drag_kd=1.19e-4, process_inflow_kz=2.32e-4, process_rotor_radius_m=0.1)
     assert s.core.cekf1.airframe == Airframe(**NO_LAG) and s.core.cekf2.airframe == Airframe(**NO_LAG)
     assert make_slave().core.cekf1.airframe == NO_AIRFRAME
+    w = make_slave(process_rotor_drag_kd=1.19e-4, wind_states=True, P0_wind=2.0)
+    assert w.core.layout.offset("wind") == 12 and w.core.cekf1.P[12, 12] == 2.0
+    assert (w.wind_x_hat, w.wind_y_hat) == (0.0, 0.0)
     bad = Slave(instance_name="est")
     bad.process_rotor_drag_kd = -1.0
     bad.enter_initialization_mode()
@@ -181,3 +184,64 @@ def test_campaign_estimator_airframe_is_the_nominal_vehicles():
     assert off.tuning().process_airframe() == NO_AIRFRAME
     assert "process_rotor_drag_kd" not in off.scenario().parameters["FTCEKF"]
     assert params_hash(make_params({})) == params_hash(make_params({"estimator_airframe": "off"}))
+
+
+def test_wind_states_enter_as_the_air_velocity():
+    """df/dw = -df/dv of the airframe rates (checked by central differences in the wind), the
+    prediction is the plant's airframe step in that wind, and P = Phi P0 Phi^T with the wind
+    columns Ts df/dw at the air velocity."""
+    model = QuadrotorModel()
+    af = AIRFRAMES[-1]
+    rates = AirframeRates(model, af)
+    s, w = _state(21), np.array([1.3, -0.8])
+    s_air = s.copy()
+    s_air[9:11] -= w
+    Jw = central_jacobian(lambda v: np.array(rates.rates(tuple(s), U, (v[0], v[1], 0.0))), w)
+    J = rates.jacobian(tuple(s_air), U)
+    dfdw = -J[:, 9:11]
+    dfdw[6:9] = 0.0                   # the position rates are the ground velocity, not the air's
+    assert_jacobian_close(dfdw, Jw)
+    lay = StateLayout(wind=True)
+    assert lay.n == 14 and lay.offset("wind") == 12
+    stack = MeasurementStack(CEKF2_CHANNELS, None, "body", layout=lay)
+    x0 = np.concatenate([s, w])
+    f = CEKF(model, stack, np.zeros(14), x0, 1e-3, af)
+    P0 = f.P.copy()
+    f.predict(U, TS)
+    step = airframe_rk4(rates, tuple(s), U, U, TS, 1, (w[0], w[1], 0.0))[0]
+    np.testing.assert_array_equal(f.x[:12], step)
+    np.testing.assert_array_equal(f.x[12:], w)              # a random walk
+    phi = np.eye(14)
+    phi[:12, :12] += TS * J
+    phi[:12, 12:] = TS * dfdw
+    np.testing.assert_allclose(f.P, phi @ P0 @ phi.T, rtol=1e-12, atol=1e-17)
+    with pytest.raises(ConfigError) as ei:
+        FilterTuning(wind_states=True)
+    assert ei.value.field == "wind_states"
+    t = FilterTuning(wind_states=True, process_rotor_drag_kd=1e-4, Q_wind=2e-4, P0_wind=1.0)
+    assert t.layout().wind and t.q_diag()[12:].tolist() == [2e-4, 2e-4] and np.diag(t.p0())[12:].tolist() == [1.0, 1.0]
+    with pytest.raises(ValueError, match="wind"):
+        CEKF(model, stack, np.zeros(14), x0, 1e-3)
+
+
+def test_wind_states_find_a_steady_wind():
+    """A hover in a 1.5 m/s wind on the airframe: the filter with wind states estimates it
+    and the attitude error is smaller than without them."""
+    from cosim.studies.campaign.params import make_params
+    from cosim.flight.coreloop import Record, simulate
+    base = {"airframe": "recommended", "estimator_airframe": "nominal", "noise": "realistic", "trajectory": "hover",
+            "duration_s": 60.0, "wind_x_m_s": 1.5, "wind_y_m_s": -1.0, "fault_tolerance": "off", "Q3": 1e-5,
+            "Q4": 1e-4, "mag_bias_states": True, "seed": 5}
+    err = {}
+    for on in (False, True):
+        p = make_params(dict(base, wind_states=on))
+        res = simulate(p.loop_config(), Record.FILTERS)
+        assert res.completed
+        t = res.t
+        late = t >= 30.0
+        e = np.degrees(res.x_hat[late, 0:2] - res.x_true[late, 0:2])
+        err[on] = np.sqrt(np.mean(e ** 2, axis=0))
+        if on:
+            w_hat = res.extra["x_augmented"][late][:, -2:]
+            np.testing.assert_allclose(w_hat.mean(axis=0), (1.5, -1.0), atol=0.3)
+    assert np.all(err[True] < 0.5 * err[False]), err

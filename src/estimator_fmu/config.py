@@ -236,12 +236,14 @@ def resolve_r(r_preset: str, noise_profile: str, given: dict,
 
 
 #: per-step process noise of the augmented blocks (FilterTuning fields), in StateLayout block order
-AUGMENTED_Q: tuple[str, ...] = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag")
+AUGMENTED_Q: tuple[str, ...] = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag",
+                                "Q_wind")
 #: their initial variances
 #: FilterTuning fields of the process model's airframe (plant_fmu.airframe)
 PROCESS_AIRFRAME: tuple[str, ...] = ("process_rotor_drag_kd", "process_inflow_kz", "process_rotor_radius_m",
                                      "process_tau_motor_s", "process_rotor_k_eta")
-AUGMENTED_P0: tuple[str, ...] = ("P0_gyro_bias", "P0_mag_bias", "P0_dist_torque", "P0_dist_force", "P0_drag")
+AUGMENTED_P0: tuple[str, ...] = ("P0_gyro_bias", "P0_mag_bias", "P0_dist_torque", "P0_dist_force", "P0_drag",
+                                 "P0_wind")
 
 
 @dataclass(frozen=True)
@@ -298,6 +300,11 @@ class FilterTuning:
         code (still air) and its analytic Jacobian, and track the applied input through the
         lag from the commands; the drag state is then refused with rotor drag, inflow or
         lift (the same force twice).  :meth:`process_airframe` gives the Airframe.
+    wind_states : bool
+        Horizontal wind states (w_x, w_y) [m/s] (estimator_fmu.states), on which the process
+        model's drag acts; only with rotor drag in it (``process_rotor_drag_kd`` > 0).
+    Q_wind, P0_wind : float
+        [(m/s)^2] per step (a 0.01 m/s step: 1.4 m/s over 200 s) and initially (2 m/s sigma).
     bias_learning_start_s : float
         [s] the bias states take no correction before this time (their Kalman gain rows
         are zero): while the attitude converges from X0 (the paper's 60 deg yaw error) the
@@ -330,6 +337,9 @@ class FilterTuning:
     drag_state: bool = False
     Q_drag: float = 1e-6
     P0_drag: float = 1.0
+    wind_states: bool = False
+    Q_wind: float = 1e-4
+    P0_wind: float = 4.0
     process_rotor_drag_kd: float = 0.0
     process_inflow_kz: float = 0.0
     process_rotor_radius_m: float = 0.0
@@ -343,7 +353,7 @@ class FilterTuning:
         object.__setattr__(self, "bias_learning_start_s", _nonneg("bias_learning_start_s", self.bias_learning_start_s))
         for name in ("R1", "R2", "R3", "R4", "P0") + AUGMENTED_P0:
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
-        for name in ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state"):
+        for name in ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ConfigError(name, f"must be True or False, got {getattr(self, name)!r}")
             object.__setattr__(self, name, bool(getattr(self, name)))
@@ -359,6 +369,10 @@ class FilterTuning:
             raise ConfigError("drag_state", "the drag state and the process model's rotor drag "
                               "(process_rotor_drag_kd, process_inflow_kz, process_rotor_radius_m) model "
                               "the same force; switch one off")
+        if self.wind_states and not af.rotor_drag_kd > 0.0:
+            raise ConfigError("wind_states", "the wind states need rotor drag in the process model "
+                              "(process_rotor_drag_kd > 0): without it the wind barely enters the model and "
+                              "is not observable")
         try:
             x0 = tuple(self.X0)
         except TypeError:
@@ -393,7 +407,7 @@ class FilterTuning:
         """The filters' :class:`~estimator_fmu.states.StateLayout`."""
         from estimator_fmu.states import StateLayout
         return StateLayout(self.gyro_bias_states, self.mag_bias_states, self.disturbance_states,
-                           self.drag_state)
+                           self.drag_state, self.wind_states)
 
     def _blocks(self, prefix: str) -> list[float]:
         """The augmented blocks' ``prefix`` value, once per state of the block."""

@@ -150,6 +150,7 @@ class CEKF:
         self._d_eta = self.layout.offset("dist_torque")
         self._d_xi = self.layout.offset("dist_force")
         self._drag = self.layout.offset("drag")
+        self._wind = self.layout.offset("wind")
         self._additive = self._d_xi is not None or self._drag is not None
         #: the process model's airframe effects (plant_fmu.airframe; none by default: eqs. (1)-(4))
         self.airframe = airframe
@@ -162,10 +163,20 @@ class CEKF:
             self._aero = AirframeRates(model, airframe)
             af_flat = [i * n + j for i in AF_JAC_ROWS for j in AF_JAC_COLS]
             jac = self._phi_flat.tolist()
-            union = sorted(set(jac) | set(af_flat))
+            w = self._wind
+            # the wind columns: df/dw = -df/dv in the rows that depend on the air velocity
+            wind_flat = [] if w is None else [i * n + w + j for i in AF_JAC_ROWS for j in (0, 1)]
+            union = sorted(set(jac) | set(af_flat) | set(wind_flat))
             self._afu_flat = np.array(union, dtype=np.intp)     # every Phi entry the airframe step puts
             self._afu_jac = np.array([union.index(i) for i in jac], dtype=np.intp)
             self._afu_af = np.array([union.index(i) for i in af_flat], dtype=np.intp)
+            self._afu_wind = np.array([union.index(i) for i in wind_flat], dtype=np.intp)
+            # the paper's drag a9, a10 (eq. (4)) in df/dv: their share of the wind columns (rows 9, 10)
+            c = model.params.coefficients()
+            self._wind_const = np.zeros(10)
+            self._wind_const[4], self._wind_const[7] = c[8], c[9]
+        elif self._wind is not None:
+            raise ValueError("airframe: the wind states need rotor drag in the process model")
         if self._drag is not None:
             c = self._drag
             # Phi entries the drag state makes state-dependent: (9, 9), (10, 10), (6, 9), (7, 10)
@@ -290,13 +301,24 @@ class CEKF:
             if ua[4] == 1.0:
                 u0 = (ua[0], ua[1], ua[2], ua[3])
                 ob = self.model.omega_bar(*u0)
-        g, extra = self._aero.jacobian_terms(s, u0)
+        wind = _STILL_AIR
+        sa = s
+        if self._wind is not None:
+            wx, wy = self._x.item(self._wind), self._x.item(self._wind + 1)
+            wind = (wx, wy, 0.0)
+            sa = list(s)                                 # the air velocity xi - w: what the drag sees
+            sa[9] -= wx
+            sa[10] -= wy
+        g, extra = self._aero.jacobian_terms(sa, u0)
         vals = self._afu_const.copy()
         vals[self._afu_jac] += self.model.jacobian_entries(s[0], s[1], s[2], s[3], s[4], s[5], u0[0] * g, ob,
                                                            dt_s, 1.0)
         vals[self._afu_af] += dt_s * extra
+        if self._wind is not None:
+            # df/dw = -df/dv (velocity columns 9, 10 of the airframe terms, plus a9, a10)
+            vals[self._afu_wind] -= dt_s * (extra.reshape(5, 6)[:, 3:5].ravel() + self._wind_const)
         self._Phi.put(self._afu_flat, vals)
-        s, u_end = airframe_rk4(self._aero, tuple(s), u, u0, dt_s, 1, _STILL_AIR)
+        s, u_end = airframe_rk4(self._aero, tuple(s), u, u0, dt_s, 1, wind)
         if self._lag:
             self._xP[-5:] = u_end + (1.0,)
         return s
@@ -319,8 +341,9 @@ class CEKF:
                 s = self.model.rk4_tuple(s, u, dt_s, 1)
             return list(s)
         ua = self.u_applied
+        wind = _STILL_AIR if self._wind is None else (self._x.item(self._wind), self._x.item(self._wind + 1), 0.0)
         for u in inputs:
-            s, ua = airframe_rk4(self._aero, tuple(s), u, u if ua is None else ua, dt_s, 1, _STILL_AIR)
+            s, ua = airframe_rk4(self._aero, tuple(s), u, u if ua is None else ua, dt_s, 1, wind)
         return list(s)
 
     def _put_drag_phi(self, vx: float, vy: float, dt_s: float) -> None:

@@ -50,6 +50,7 @@ _AUG_OUT = {
     "dist_force": (("dist_ax_hat", "dist_ay_hat", "dist_az_hat"), "m/s2",
                    "unmodelled acceleration d_xi (earth frame)"),
     "drag": (("drag_hat",), "1/s", "horizontal drag per unit mass c_d"),
+    "wind": (("wind_x_hat", "wind_y_hat"), "m/s", "horizontal wind (earth frame) w"),
 }
 #: FMU parameters of the augmented states: (switch, [(Q name, P0 name, unit, words)])
 _AUG_PARAMS = (
@@ -62,6 +63,8 @@ _AUG_PARAMS = (
       ("Q_dist_force", "P0_dist_force", "m2/s4", "acceleration disturbance"))),
     ("drag_state", "a horizontal drag state c_d, xi_dot += -c_d (x_dot, y_dot, 0) (rotor drag)",
      (("Q_drag", "P0_drag", "1/s2", "drag"),)),
+    ("wind_states", "horizontal wind states (w_x, w_y), on which the drag acts (needs process_rotor_drag_kd > 0)",
+     (("Q_wind", "P0_wind", "m2/s2", "wind"),)),
 )
 _SIGMA_NAMES = tuple("sigma_" + n for n in STATE_NAMES)
 _DETECTOR = DetectorConfig()

@@ -13,7 +13,11 @@ adds optional blocks, appended in this order when switched on:
 * ``drag``: c_d [1/s], a horizontal drag per unit mass, xi_dot += -c_d (x_dot, y_dot, 0):
   rotor drag (Martin & Salaun 2010), which grows with the airspeed, in the linear form the
   paper's own translational drag has (its Kfd / m is 400 times smaller than a rotor's);
-  one state, a random walk.  Unlike d_xi it follows the velocity's direction without lag.
+  one state, a random walk.  Unlike d_xi it follows the velocity's direction without lag;
+* ``wind``: (w_x, w_y) [m/s], the horizontal wind (earth frame), on which the process
+  model's drag acts (air velocity xi - w, eqs. (2), (4) and the airframe's rotor drag,
+  plant_fmu.airframe); a random walk.  Only with rotor drag in the process model
+  (FilterTuning.process_rotor_drag_kd): without it the wind barely enters the model.
 
 With every block off the layout is the paper's and the filter takes its 12-state path,
 bit for bit.
@@ -24,12 +28,13 @@ from dataclasses import dataclass
 
 N_BASE = 12
 #: names of the augmented blocks, in the order they are appended
-BLOCKS: tuple[str, ...] = ("gyro_bias", "mag_bias", "dist_torque", "dist_force", "drag")
+BLOCKS: tuple[str, ...] = ("gyro_bias", "mag_bias", "dist_torque", "dist_force", "drag", "wind")
 #: number of states of each block
-BLOCK_SIZES: dict[str, int] = {"gyro_bias": 3, "mag_bias": 3, "dist_torque": 3, "dist_force": 3, "drag": 1}
+BLOCK_SIZES: dict[str, int] = {"gyro_bias": 3, "mag_bias": 3, "dist_torque": 3, "dist_force": 3, "drag": 1,
+                               "wind": 2}
 #: unit of each augmented block's states (FMU variable names carry it)
 BLOCK_UNITS: dict[str, str] = {"gyro_bias": "rad/s", "mag_bias": "uT", "dist_torque": "rad/s2",
-                               "dist_force": "m/s2", "drag": "1/s"}
+                               "dist_force": "m/s2", "drag": "1/s", "wind": "m/s"}
 
 
 @dataclass(frozen=True)
@@ -40,11 +45,13 @@ class StateLayout:
     mag_bias: bool = False
     disturbance: bool = False
     drag: bool = False
+    wind: bool = False
 
     def blocks(self) -> tuple[str, ...]:
         """The augmented blocks switched on, in state order."""
         on = {"gyro_bias": self.gyro_bias, "mag_bias": self.mag_bias,
-              "dist_torque": self.disturbance, "dist_force": self.disturbance, "drag": self.drag}
+              "dist_torque": self.disturbance, "dist_force": self.disturbance, "drag": self.drag,
+              "wind": self.wind}
         return tuple(b for b in BLOCKS if on[b])
 
     @property

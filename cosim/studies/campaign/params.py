@@ -210,6 +210,8 @@ class RunParams:
     mag_bias_states: bool = False
     disturbance_states: bool = False
     drag_state: bool = False
+    #: horizontal wind states (with estimator_airframe = "nominal": the drag needs the wind)
+    wind_states: bool = False
     #: once the gyro is declared, a windowed test does not exclude a magnetometer still reading
     #: an Earth-strength field (FaultToleranceConfig.keep_last_attitude)
     keep_last_attitude: bool = False
@@ -218,6 +220,7 @@ class RunParams:
     Q_dist_torque: Optional[float] = None
     Q_dist_force: Optional[float] = None
     Q_drag: Optional[float] = None
+    Q_wind: Optional[float] = None
     bias_learning_start_s: Optional[float] = None
     #: the true plant's airframe effects (docs/airframe.md): "off" (the paper's plant) or
     #: "recommended" (plant_fmu.airframe.RECOMMENDED); the four coefficients below override the
@@ -325,7 +328,7 @@ class RunParams:
         return FilterTuning(Q1=q[0], Q2=q[1], Q3=q[2], Q4=q[3], R1=r[0], R2=r[1], R3=r[2], R4=r[3],
                             gyro_model=self.gyro_model, gyro_bias_states=self.gyro_bias_states,
                             mag_bias_states=self.mag_bias_states, disturbance_states=self.disturbance_states,
-                            drag_state=self.drag_state, **aug)
+                            drag_state=self.drag_state, wind_states=self.wind_states, **aug)
 
     def _real_sensor_settings(self) -> dict:
         """lsb / calibration_s of the tests (None: the estimator fills them from the profile)."""
@@ -447,6 +450,7 @@ class RunParams:
         if tun.layout().augmented:
             est.update(gyro_bias_states=tun.gyro_bias_states, mag_bias_states=tun.mag_bias_states,
                        disturbance_states=tun.disturbance_states, drag_state=tun.drag_state,
+                       wind_states=tun.wind_states,
                        bias_learning_start_s=tun.bias_learning_start_s,
                        **{n: getattr(tun, n) for n in AUGMENTED_Q})
         faults = self.fault_configs()
@@ -465,7 +469,8 @@ class RunParams:
 
 
 #: RunParams fields whose None means FilterTuning's default
-_AUG_OPTIONAL = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "bias_learning_start_s")
+_AUG_OPTIONAL = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "Q_wind",
+                 "bias_learning_start_s")
 PARAM_FIELDS = {f.name: f for f in fields(RunParams)}
 _DEFAULTS = RunParams()
 _CHOICES: dict[str, tuple] = {
@@ -478,7 +483,7 @@ _CHOICES: dict[str, tuple] = {
 }
 _POSITIVE = {"duration_s", "step_size_s", "mass_factor", "inertia_factor", "gust_tau_s",
              "Q1", "Q2", "Q3", "Q4", "R1", "R2", "R3", "R4", "mu", "rho"}
-_NONNEG = {"Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "bias_learning_start_s",
+_NONNEG = {"Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "Q_wind", "bias_learning_start_s",
            "stop_after_fault_s", "gps_rate_hz", "fault_time_s", "fault2_time_s", "drag_factor", "gust_sigma_m_s",
            "arming_delay_s", "helix_radius_m", "line_speed_m_s", "pfa_lower", "ft_pfa_lower"}
 
@@ -541,7 +546,7 @@ def check_value(name: str, value: Any, where: str) -> Any:
 #: default: a run of a folder that predates them is the same run (airframe off, 12 states), so the folder
 #: still resumes and --verify-fmu still compares its records.  to_dict keeps every key.
 _HASH_OMIT_AT_DEFAULT = (("airframe",) + AIRFRAME_OVERRIDES
-                         + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state",
+                         + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states",
                             "keep_last_attitude", "estimator_airframe")
                          + _AUG_OPTIONAL)
 
