@@ -286,3 +286,55 @@ def test_clipped_gyro_axis_is_not_fused():
     assert missing.skipped[3] and not clipped.skipped[3]
     assert run("realistic", 0.9 * sat).x_hat.tolist() != missing.x_hat.tolist()
     assert run("paper", sat).x_hat.tolist() != run("paper", float("nan")).x_hat.tolist()
+
+
+class TestGyroScale:
+    """Gyroscope scale-factor states k_g: z_gyro = (1 + k_g) W eta_dot + b_g (issue 14)."""
+
+    @pytest.mark.parametrize("gyro_model", ["body", "euler"])
+    @pytest.mark.parametrize("bias", [False, True])
+    def test_measurement_and_jacobian(self, gyro_model, bias):
+        lay = StateLayout(gyro_bias=bias, gyro_scale=True)
+        for channels in (CEKF1_CHANNELS, ("gyro",)):
+            stack = MeasurementStack(channels, None, gyro_model, layout=lay)
+            ks = lay.offset("gyro_scale")
+
+            def h_ref(v):
+                plain = MeasurementStack(channels, None, gyro_model)
+                h = stacked_h(v[:12], channels, gyro_model)
+                o = plain.offset["gyro"]
+                h[o:o + 3] = h[o:o + 3] * (1.0 + v[ks:ks + 3])
+                if bias:
+                    b = lay.offset("gyro_bias")
+                    h[o:o + 3] += v[b:b + 3]
+                return h
+            h = np.zeros(stack.n_rows)
+            H = stack.new_jacobian()
+            for seed in range(4):
+                x = _aug_x(seed, lay)
+                x[ks:ks + 3] = np.random.default_rng(seed).uniform(-0.03, 0.03, 3)
+                stack.evaluate(x, h, H)
+                np.testing.assert_allclose(h, h_ref(x), rtol=0, atol=1e-12)
+                assert_jacobian_close(H, central_jacobian(h_ref, x))
+
+    def test_matched_r_leaves_the_scale_factor_out_and_the_states_are_held(self):
+        p = NOISE_PROFILES["realistic"]
+        assert matched_r(p, gyro_bias_states=True, gyro_scale_states=True)[1] < 0.1 * matched_r(p, gyro_bias_states=True)[1]
+        t = FilterTuning(gyro_scale_states=True, gyro_bias_states=True)
+        assert t.layout().offset("gyro_scale") == 15 and t.q_diag().shape == (18,)
+        assert np.diag(t.p0())[15:].tolist() == [9e-4] * 3
+        est = FTCEKF(t)
+        assert est.cekf1.learn_mask is not None and est.cekf1.learn_mask[12:18].tolist() == [0.0] * 6
+
+    def test_scale_states_find_the_realistic_scale_error(self):
+        """On the realistic gyro (scale errors 1, -1.5, 2 %), flown on the helix, the scale
+        states converge towards the profile's errors."""
+        from cosim.flight.coreloop import LoopConfig, Record, simulate
+        from estimator_fmu.config import resolve_r
+        kw = dict(gyro_bias_states=True, mag_bias_states=True, gyro_scale_states=True)
+        r, _ = resolve_r("matched", "realistic", {}, **kw)
+        t = FilterTuning(Q3=1e-5, Q4=1e-4, R1=r[0], R2=r[1], R3=r[2], R4=r[3], **kw)
+        res = simulate(LoopConfig(stop_time_s=60.0, noise="realistic", tuning=t, seed=4, faults=()), Record.FILTERS)
+        assert res.completed
+        k_hat = res.extra["x_augmented"][res.t > 40.0][:, 3:6].mean(axis=0)
+        np.testing.assert_allclose(k_hat, NOISE_PROFILES["realistic"].gyro_scale_error, atol=0.004)

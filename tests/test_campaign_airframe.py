@@ -22,8 +22,9 @@ SHORT = {"duration_s": 5.0, "fault_time_s": 4.0, "wind_x_m_s": 1.0}
 
 #: the keys added after the first campaign folders (airframe, augmented filter states)
 LATE_KEYS = AF_KEYS + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "keep_last_attitude",
-                       "estimator_airframe", "wind_states", "Q_gyro_bias", "Q_mag_bias", "Q_dist_torque",
-                       "Q_dist_force", "Q_drag", "Q_wind", "bias_learning_start_s")
+                       "estimator_airframe", "wind_states", "gyro_scale_states", "smc_attitude_k_over_sigma_1_s",
+                       "Q_gyro_bias", "Q_mag_bias", "Q_dist_torque",
+                       "Q_dist_force", "Q_drag", "Q_wind", "Q_gyro_scale", "bias_learning_start_s")
 
 
 def _old_style(d: dict) -> dict:
@@ -146,3 +147,21 @@ def test_verify_fmu_bit_identical(tmp_path, fmu_dir, fixed):
     assert e["fmu_completed"] and e["core_completed"]
     assert e["arrays_bit_identical"] and e["metrics_differing"] == {} and e["campaign_record_differing"] == {}
     assert v["all_identical"]
+
+
+def test_smc_attitude_boundary_layers_key():
+    """smc_attitude_k_over_sigma_1_s sets the three attitude loops' eq. (23) layers (sigma = k / value)
+    on both paths; at 50 1/s it is Table 2's controller, and the hash of older runs."""
+    from controller_fmu.gains import TABLE2
+    assert make_params({}).smc_gains() is TABLE2
+    p = make_params({"smc_attitude_k_over_sigma_1_s": 20.0})
+    g = p.smc_gains()
+    assert (g.sigma_phi, g.sigma_theta, g.sigma_psi) == (TABLE2.k_phi / 20.0, TABLE2.k_theta / 20.0, TABLE2.k_psi / 20.0)
+    assert (g.sigma_x, g.lambda_phi) == (TABLE2.sigma_x, TABLE2.lambda_phi)
+    assert p.loop_config().gains == g
+    smc = p.scenario().parameters["SMC"]
+    assert (smc["sigma_phi"], smc["sigma_theta"], smc["sigma_psi"]) == (g.sigma_phi, g.sigma_theta, g.sigma_psi)
+    assert "sigma_phi" not in make_params({}).scenario().parameters["SMC"]
+    from cosim.studies.campaign.params import check_value
+    with pytest.raises(SpecError, match="smc_attitude_k_over_sigma_1_s = 0.0, must be > 0"):
+        check_value("smc_attitude_k_over_sigma_1_s", 0.0, "spec [fixed]")

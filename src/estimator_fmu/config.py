@@ -161,12 +161,13 @@ def resolve_profile_tests(cfg, sensor: str, noise_profile: str):
 
 def matched_r(profile, body_rate_rms_rad_s: float = MATCHED_BODY_RATE_RMS_RAD_S,
               gps_latency_fused_s: float = 0.0, gyro_bias_states: bool = False,
-              mag_bias_states: bool = False) -> tuple[float, ...]:
+              mag_bias_states: bool = False, gyro_scale_states: bool = False) -> tuple[float, ...]:
     """R1..R4 matched to a sensor profile (``sensors_fmu.models.NoiseProfile``):
     the variance per axis of each reading's error about the model's prediction,
     as the filter sees it: without bias states a bias counts as noise; with
     ``gyro_bias_states`` the gyro's constant bias and bias instability are left out of R2
-    (the filter estimates them), with ``mag_bias_states`` the hard-iron offset out of R1.
+    (the filter estimates them), with ``mag_bias_states`` the hard-iron offset out of R1, with
+    ``gyro_scale_states`` the scale-factor term out of R2.
 
     * R1 [uT^2] = sigma_mag^2 + LSB^2/12 + mean over the axes of the hard-iron offset^2;
     * R2 [(rad/s)^2] = sigma_gyro^2 + LSB^2/12 + mean of the constant bias^2 + B^2 (bias
@@ -187,7 +188,7 @@ def matched_r(profile, body_rate_rms_rad_s: float = MATCHED_BODY_RATE_RMS_RAD_S,
     r1 = p.sigma_mag_uT ** 2 + p.mag_lsb_uT ** 2 / 12.0 + (0.0 if mag_bias_states else ms(p.mag_offset_uT))
     bias2 = 0.0 if gyro_bias_states else ms(p.gyro_bias_rad_s) + p.gyro_bias_instability_rad_s ** 2
     r2 = (p.sigma_gyro_rad_s ** 2 + p.gyro_lsb_rad_s ** 2 / 12.0 + bias2
-          + ms(p.gyro_scale_error) * body_rate_rms_rad_s ** 2)
+          + (0.0 if gyro_scale_states else ms(p.gyro_scale_error) * body_rate_rms_rad_s ** 2))
     lat = max(0.0, p.gps_latency_s - gps_latency_fused_s)
     r3 = (2.0 * p.sigma_gps_pos_xy_m ** 2 + p.sigma_gps_pos_z_m ** 2) / 3.0 + (MATCHED_SPEED_RMS_M_S * lat) ** 2
     r4 = p.sigma_gps_vel_m_s ** 2 + (MATCHED_ACCEL_RMS_M_S2 * lat) ** 2
@@ -196,12 +197,12 @@ def matched_r(profile, body_rate_rms_rad_s: float = MATCHED_BODY_RATE_RMS_RAD_S,
 
 def resolve_r(r_preset: str, noise_profile: str, given: dict,
               gps_latency_fused_s: float = 0.0, gyro_bias_states: bool = False,
-              mag_bias_states: bool = False) -> tuple[tuple[float, ...], str]:
+              mag_bias_states: bool = False, gyro_scale_states: bool = False) -> tuple[tuple[float, ...], str]:
     """The R1..R4 a filter flies, and the preset they come from ("table5", "matched", "custom").
 
     ``given``: the Ri the user set ({"R2": 1e-4, ...}); ``gps_latency_fused_s``: the GPS
-    receiver's latency the filter fuses at its time of validity, ``*_bias_states``: the bias
-    states the filter carries (both passed on to matched_r).  With "auto", any given Ri makes
+    receiver's latency the filter fuses at its time of validity, ``*_bias_states``,
+    ``gyro_scale_states``: the calibration states the filter carries (passed on to matched_r).  With "auto", any given Ri makes
     the preset "custom" (the others keep Table 5's values); without, "table5" for the
     ``"paper"`` noise profile and "matched" (:func:`matched_r`) for every other one.  An Ri
     given beside an explicit "table5" or "matched" is refused (ConfigError): it would be
@@ -231,19 +232,20 @@ def resolve_r(r_preset: str, noise_profile: str, given: dict,
                                                f"({', '.join(NOISE_PROFILES)}), got {noise_profile!r}; "
                                                "for other sensors set r_preset = custom and R1..R4")
         return matched_r(NOISE_PROFILES[noise_profile], gps_latency_fused_s=gps_latency_fused_s,
-                         gyro_bias_states=gyro_bias_states, mag_bias_states=mag_bias_states), preset
+                         gyro_bias_states=gyro_bias_states, mag_bias_states=mag_bias_states,
+                         gyro_scale_states=gyro_scale_states), preset
     return tuple(float(given.get(n, TABLE5_R[i])) for i, n in enumerate(R_NAMES)), preset
 
 
 #: per-step process noise of the augmented blocks (FilterTuning fields), in StateLayout block order
 AUGMENTED_Q: tuple[str, ...] = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag",
-                                "Q_wind")
+                                "Q_wind", "Q_gyro_scale")
 #: their initial variances
 #: FilterTuning fields of the process model's airframe (plant_fmu.airframe)
 PROCESS_AIRFRAME: tuple[str, ...] = ("process_rotor_drag_kd", "process_inflow_kz", "process_rotor_radius_m",
                                      "process_tau_motor_s", "process_rotor_k_eta")
 AUGMENTED_P0: tuple[str, ...] = ("P0_gyro_bias", "P0_mag_bias", "P0_dist_torque", "P0_dist_force", "P0_drag",
-                                 "P0_wind")
+                                 "P0_wind", "P0_gyro_scale")
 
 
 @dataclass(frozen=True)
@@ -300,6 +302,13 @@ class FilterTuning:
         code (still air) and its analytic Jacobian, and track the applied input through the
         lag from the commands; the drag state is then refused with rotor drag, inflow or
         lift (the same force twice).  :meth:`process_airframe` gives the Airframe.
+    gyro_scale_states : bool
+        Gyroscope scale-factor states k_g [1] (estimator_fmu.states): z_gyro = (1 + k_g) W eta_dot
+        + b_g; held with the bias states before ``bias_learning_start_s``; matched R then
+        leaves the scale-factor term out of R2.
+    Q_gyro_scale, P0_gyro_scale : float
+        [1] per step (a 1e-5 step: 1.4e-3 over 200 s, a slow temperature drift) and initially
+        (a 3 % sigma: the MPU-6000's sensitivity tolerance).
     wind_states : bool
         Horizontal wind states (w_x, w_y) [m/s] (estimator_fmu.states), on which the process
         model's drag acts; only with rotor drag in it (``process_rotor_drag_kd`` > 0).
@@ -337,6 +346,9 @@ class FilterTuning:
     drag_state: bool = False
     Q_drag: float = 1e-6
     P0_drag: float = 1.0
+    gyro_scale_states: bool = False
+    Q_gyro_scale: float = 1e-10
+    P0_gyro_scale: float = 9e-4
     wind_states: bool = False
     Q_wind: float = 1e-4
     P0_wind: float = 4.0
@@ -353,7 +365,8 @@ class FilterTuning:
         object.__setattr__(self, "bias_learning_start_s", _nonneg("bias_learning_start_s", self.bias_learning_start_s))
         for name in ("R1", "R2", "R3", "R4", "P0") + AUGMENTED_P0:
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
-        for name in ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states"):
+        for name in ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states",
+                     "gyro_scale_states"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ConfigError(name, f"must be True or False, got {getattr(self, name)!r}")
             object.__setattr__(self, name, bool(getattr(self, name)))
@@ -407,7 +420,7 @@ class FilterTuning:
         """The filters' :class:`~estimator_fmu.states.StateLayout`."""
         from estimator_fmu.states import StateLayout
         return StateLayout(self.gyro_bias_states, self.mag_bias_states, self.disturbance_states,
-                           self.drag_state, self.wind_states)
+                           self.drag_state, self.wind_states, self.gyro_scale_states)
 
     def _blocks(self, prefix: str) -> list[float]:
         """The augmented blocks' ``prefix`` value, once per state of the block."""

@@ -161,7 +161,7 @@ class FTCEKF:
         # bias states held until bias_learning_start_s (FilterTuning)
         self._hold_until_s: float | None = None
         self._hold_mask: np.ndarray | None = None
-        hold = np.array(lay.mask_without(("gyro_bias", "mag_bias")))
+        hold = np.array(lay.mask_without(("gyro_bias", "gyro_scale", "mag_bias")))
         if hold.min() == 0.0 and tuning.bias_learning_start_s > 0.0:
             self._hold_until_s = tuning.bias_learning_start_s
             self._hold_mask = hold

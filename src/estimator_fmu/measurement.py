@@ -333,6 +333,7 @@ class MeasurementStack:
         # bias states this stack's readings depend on (None: not modelled / not in the stack)
         self._bg = layout.offset("gyro_bias") if self._i_gyro is not None else None
         self._bm = layout.offset("mag_bias") if self._i_mag is not None else None
+        self._ks = layout.offset("gyro_scale") if self._i_gyro is not None else None
         self._augmented = layout.augmented
         # hot path: h is picked from the full 12-vector (mag, gyro, gps_pos, gps_vel) ...
         fi = self.full_index.tolist()
@@ -347,6 +348,14 @@ class MeasurementStack:
         if self._i_gyro is not None and self._body:
             i = self._i_gyro
             idx += [(i + r) * nx + c for r, c in _GYRO_ENTRIES]
+        if self._ks is not None:
+            # z_gyro = (1 + k) g + b_g: every gyro entry of H is scaled by its row's 1 + k
+            # (the constant ones become state-dependent) and dz/dk = diag(g)
+            i, ks = self._i_gyro, self._ks
+            const = ((0, 3),) if self._body else ((0, 3), (1, 4), (2, 5))
+            idx += [(i + r) * nx + c for r, c in const] + [(i + r) * nx + ks + r for r in range(3)]
+            self._gyro_rows = tuple(r for r, _c in _GYRO_ENTRIES) if self._body else ()
+            self._n_const = len(const)
         self._H_idx = np.array(idx, dtype=np.intp)
 
     def new_jacobian(self) -> np.ndarray:
@@ -424,6 +433,12 @@ class MeasurementStack:
         if self._bm is not None:                  # z_mag = R^T m_E + b_m
             j = self._bm
             m1, m2, m3 = m1 + xs[j], m2 + xs[j + 1], m3 + xs[j + 2]
+        if self._ks is not None:                  # z_gyro = (1 + k) W eta_dot (+ b_g below)
+            j = self._ks
+            s = (1.0 + xs[j], 1.0 + xs[j + 1], 1.0 + xs[j + 2])
+            Hgyro = (tuple(v * s[r] for v, r in zip(Hgyro, self._gyro_rows)) + s[:self._n_const]
+                     + (g1, g2, g3))
+            g1, g2, g3 = s[0] * g1, s[1] * g2, s[2] * g3
         if self._bg is not None:                  # z_gyro = W eta_dot + b_g
             j = self._bg
             g1, g2, g3 = g1 + xs[j], g2 + xs[j + 1], g3 + xs[j + 2]

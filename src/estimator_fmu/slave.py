@@ -44,6 +44,8 @@ _HAT_NAMES = tuple(n + "_hat" for n in STATE_NAMES)
 #: augmented states (estimator_fmu.states): block -> (output names, unit, words); 0 when the block is off
 _AUG_OUT = {
     "gyro_bias": (("gyro_bias_x_hat", "gyro_bias_y_hat", "gyro_bias_z_hat"), "rad/s", "gyroscope bias b_g"),
+    "gyro_scale": (("gyro_scale_x_hat", "gyro_scale_y_hat", "gyro_scale_z_hat"), "1",
+                   "gyroscope scale-factor error k_g"),
     "mag_bias": (("mag_bias_x_hat", "mag_bias_y_hat", "mag_bias_z_hat"), "uT", "magnetometer hard-iron offset b_m"),
     "dist_torque": (("dist_phi_ddot_hat", "dist_theta_ddot_hat", "dist_psi_ddot_hat"), "rad/s2",
                     "unmodelled angular acceleration d_eta"),
@@ -56,6 +58,8 @@ _AUG_OUT = {
 _AUG_PARAMS = (
     ("gyro_bias_states", "gyro bias states b_g (a 15-state filter with the 12 of the paper)",
      (("Q_gyro_bias", "P0_gyro_bias", "rad2/s2", "gyro bias"),)),
+    ("gyro_scale_states", "gyroscope scale-factor states k_g, z_gyro = (1 + k_g) W eta_dot + b_g",
+     (("Q_gyro_scale", "P0_gyro_scale", "1", "gyro scale factor"),)),
     ("mag_bias_states", "magnetometer hard-iron offset states b_m",
      (("Q_mag_bias", "P0_mag_bias", "uT2", "magnetometer offset"),)),
     ("disturbance_states", "disturbance states: unmodelled angular (d_eta) and linear (d_xi) accelerations",
@@ -369,7 +373,8 @@ class FTCEKF(ProjectSlave):
             fused = max(0, int(self.latency_gps_steps) - int(self.latency_imu_steps)) * float(self.step_size_s)
             r, _r_from = resolve_r(self.r_preset, self.noise_profile, given, gps_latency_fused_s=fused,
                                    gyro_bias_states=bool(self.gyro_bias_states),
-                                   mag_bias_states=bool(self.mag_bias_states))
+                                   mag_bias_states=bool(self.mag_bias_states),
+                                   gyro_scale_states=bool(self.gyro_scale_states))
             aug = {"bias_learning_start_s": float(self.bias_learning_start_s)}
             aug.update({n: float(getattr(self, n)) for n in PROCESS_AIRFRAME})
             for switch, _words, blocks in _AUG_PARAMS:

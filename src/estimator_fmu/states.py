@@ -5,6 +5,9 @@ adds optional blocks, appended in this order when switched on:
 
 * ``gyro_bias``: b_g [rad/s], the gyroscope's bias, z_gyro = W eta_dot + b_g + v
   (a random walk: constant over a step, Phi block = I);
+* ``gyro_scale``: k_g [1], the gyroscope's scale-factor error per axis,
+  z_gyro = (1 + k_g) * (W eta_dot) + b_g (element-wise; a random walk).  At the body
+  rates of a chattering SMC (hundreds of deg/s) a 1-2 % error is 50 times the noise;
 * ``mag_bias``: b_m [uT], the magnetometer's hard-iron offset, z_mag = R^T m_E + b_m + v
   (random walk);
 * ``disturbance``: d_eta [rad/s^2], an unmodelled angular acceleration on eta_ddot, and
@@ -28,12 +31,12 @@ from dataclasses import dataclass
 
 N_BASE = 12
 #: names of the augmented blocks, in the order they are appended
-BLOCKS: tuple[str, ...] = ("gyro_bias", "mag_bias", "dist_torque", "dist_force", "drag", "wind")
+BLOCKS: tuple[str, ...] = ("gyro_bias", "gyro_scale", "mag_bias", "dist_torque", "dist_force", "drag", "wind")
 #: number of states of each block
-BLOCK_SIZES: dict[str, int] = {"gyro_bias": 3, "mag_bias": 3, "dist_torque": 3, "dist_force": 3, "drag": 1,
+BLOCK_SIZES: dict[str, int] = {"gyro_bias": 3, "gyro_scale": 3, "mag_bias": 3, "dist_torque": 3, "dist_force": 3, "drag": 1,
                                "wind": 2}
 #: unit of each augmented block's states (FMU variable names carry it)
-BLOCK_UNITS: dict[str, str] = {"gyro_bias": "rad/s", "mag_bias": "uT", "dist_torque": "rad/s2",
+BLOCK_UNITS: dict[str, str] = {"gyro_bias": "rad/s", "gyro_scale": "1", "mag_bias": "uT", "dist_torque": "rad/s2",
                                "dist_force": "m/s2", "drag": "1/s", "wind": "m/s"}
 
 
@@ -46,10 +49,11 @@ class StateLayout:
     disturbance: bool = False
     drag: bool = False
     wind: bool = False
+    gyro_scale: bool = False
 
     def blocks(self) -> tuple[str, ...]:
         """The augmented blocks switched on, in state order."""
-        on = {"gyro_bias": self.gyro_bias, "mag_bias": self.mag_bias,
+        on = {"gyro_bias": self.gyro_bias, "gyro_scale": self.gyro_scale, "mag_bias": self.mag_bias,
               "dist_torque": self.disturbance, "dist_force": self.disturbance, "drag": self.drag,
               "wind": self.wind}
         return tuple(b for b in BLOCKS if on[b])

@@ -17,6 +17,7 @@ from typing import Any, Optional
 
 import numpy as np
 
+from controller_fmu.gains import TABLE2, SMCGains
 from controller_fmu.reference import HelixReference, HoverReference, RefSample, TABLE3_HELIX
 from estimator_fmu.config import (AUGMENTED_Q, DETECTOR_MODES, GYRO_MODELS, PAPER_W_SOURCES, Q_PRESETS, R_NAMES, R_PRESETS,
                                   SCENARIOS, DetectorConfig, FaultToleranceConfig, FilterTuning, SensorTestConfig,
@@ -212,6 +213,8 @@ class RunParams:
     drag_state: bool = False
     #: horizontal wind states (with estimator_airframe = "nominal": the drag needs the wind)
     wind_states: bool = False
+    #: gyroscope scale-factor states (matched R then leaves the scale-factor term out of R2)
+    gyro_scale_states: bool = False
     #: once the gyro is declared, a windowed test does not exclude a magnetometer still reading
     #: an Earth-strength field (FaultToleranceConfig.keep_last_attitude)
     keep_last_attitude: bool = False
@@ -221,6 +224,7 @@ class RunParams:
     Q_dist_force: Optional[float] = None
     Q_drag: Optional[float] = None
     Q_wind: Optional[float] = None
+    Q_gyro_scale: Optional[float] = None
     bias_learning_start_s: Optional[float] = None
     #: the true plant's airframe effects (docs/airframe.md): "off" (the paper's plant) or
     #: "recommended" (plant_fmu.airframe.RECOMMENDED); the four coefficients below override the
@@ -234,6 +238,10 @@ class RunParams:
     #: plant's airframe coefficients above (motor lag included), as identified on the nominal
     #: vehicle (without drag_factor's mismatch), in FilterTuning.process_*
     estimator_airframe: str = "off"
+    #: the SMC's attitude loops' boundary layers (controller_fmu.gains): k / sigma [1/s] of the
+    #: roll, pitch and yaw loops, 50 = Table 2's defaults.  A 20 ms motor lag puts 50 1/s at the
+    #: motors' own bandwidth (a limit cycle in roll when flown on the estimate); 20 keeps below it
+    smc_attitude_k_over_sigma_1_s: float = 50.0
 
     # ------------------------------------------------------------ derived
     @property
@@ -322,13 +330,15 @@ class RunParams:
         r, _ = resolve_r(self.r_preset, self.noise,
                          {n: float(getattr(self, n)) for n in R_NAMES if getattr(self, n) is not None},
                          gps_latency_fused_s=self.latency_gps_steps * self.step_size_s,
-                         gyro_bias_states=self.gyro_bias_states, mag_bias_states=self.mag_bias_states)
+                         gyro_bias_states=self.gyro_bias_states, mag_bias_states=self.mag_bias_states,
+                         gyro_scale_states=self.gyro_scale_states)
         aug = {n: float(getattr(self, n)) for n in _AUG_OPTIONAL if getattr(self, n) is not None}
         aug.update(self.process_airframe_values())
         return FilterTuning(Q1=q[0], Q2=q[1], Q3=q[2], Q4=q[3], R1=r[0], R2=r[1], R3=r[2], R4=r[3],
                             gyro_model=self.gyro_model, gyro_bias_states=self.gyro_bias_states,
                             mag_bias_states=self.mag_bias_states, disturbance_states=self.disturbance_states,
-                            drag_state=self.drag_state, wind_states=self.wind_states, **aug)
+                            drag_state=self.drag_state, wind_states=self.wind_states,
+                            gyro_scale_states=self.gyro_scale_states, **aug)
 
     def _real_sensor_settings(self) -> dict:
         """lsb / calibration_s of the tests (None: the estimator fills them from the profile)."""
@@ -375,6 +385,14 @@ class RunParams:
         vals["inflow_kz"] *= self.drag_factor
         return replace(NO_AIRFRAME, **vals)
 
+    def smc_gains(self) -> SMCGains:
+        """The controller's gains: Table 2 with the attitude boundary layers of
+        ``smc_attitude_k_over_sigma_1_s`` (eq. (23): sigma = k / (k / sigma))."""
+        v = self.smc_attitude_k_over_sigma_1_s
+        if v == _DEFAULTS.smc_attitude_k_over_sigma_1_s:
+            return TABLE2
+        return replace(TABLE2, sigma_phi=TABLE2.k_phi / v, sigma_theta=TABLE2.k_theta / v, sigma_psi=TABLE2.k_psi / v)
+
     def process_airframe_values(self) -> dict:
         """FilterTuning.process_* of ``estimator_airframe`` ({} for "off"): the nominal
         vehicle's rotor drag, inflow, rotor radius and motor lag (no drag_factor)."""
@@ -395,7 +413,7 @@ class RunParams:
             model_params=TABLE4, tuning=self.tuning(), detector=self.detector(), monitor=self.monitor(),
             fault_tolerance=self.fault_tolerance_config(),
             estimator_mode=self.estimator_mode, feedback=self.feedback, latency_gps_steps=self.latency_gps_steps,
-            airframe=self.airframe_config(),
+            airframe=self.airframe_config(), gains=self.smc_gains(),
             wind=WindConfig((float(self.wind_x_m_s), float(self.wind_y_m_s), float(self.wind_z_m_s)),
                             float(self.gust_sigma_m_s), float(self.gust_tau_s)))
 
@@ -421,6 +439,9 @@ class RunParams:
         if af.active:                  # Quadrotor.fmu's parameters carry the Airframe field names
             quad.update({f.name: float(getattr(af, f.name)) for f in fields(af)})
         smc = {"psi_d_rad": float(self.psi_d_rad)}
+        g = self.smc_gains()
+        if g is not TABLE2:
+            smc.update(sigma_phi=g.sigma_phi, sigma_theta=g.sigma_theta, sigma_psi=g.sigma_psi)
         if self.trajectory == "helix":
             smc.update(helix_radius=float(self.helix_radius_m), helix_omega=float(self.helix_omega_rad_s),
                        helix_climb_rate=float(self.helix_climb_m_s), helix_phase=float(self.helix_phase_rad))
@@ -450,7 +471,7 @@ class RunParams:
         if tun.layout().augmented:
             est.update(gyro_bias_states=tun.gyro_bias_states, mag_bias_states=tun.mag_bias_states,
                        disturbance_states=tun.disturbance_states, drag_state=tun.drag_state,
-                       wind_states=tun.wind_states,
+                       wind_states=tun.wind_states, gyro_scale_states=tun.gyro_scale_states,
                        bias_learning_start_s=tun.bias_learning_start_s,
                        **{n: getattr(tun, n) for n in AUGMENTED_Q})
         faults = self.fault_configs()
@@ -470,7 +491,7 @@ class RunParams:
 
 #: RunParams fields whose None means FilterTuning's default
 _AUG_OPTIONAL = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "Q_wind",
-                 "bias_learning_start_s")
+                 "Q_gyro_scale", "bias_learning_start_s")
 PARAM_FIELDS = {f.name: f for f in fields(RunParams)}
 _DEFAULTS = RunParams()
 _CHOICES: dict[str, tuple] = {
@@ -481,9 +502,10 @@ _CHOICES: dict[str, tuple] = {
     "paper_w_source": PAPER_W_SOURCES, "monitor_mode": ("none",) + tuple(DETECTOR_MODES),
     "airframe": AIRFRAME_PRESETS, "estimator_airframe": ("off", "nominal"),
 }
-_POSITIVE = {"duration_s", "step_size_s", "mass_factor", "inertia_factor", "gust_tau_s",
+_POSITIVE = {"smc_attitude_k_over_sigma_1_s", "duration_s", "step_size_s", "mass_factor", "inertia_factor", "gust_tau_s",
              "Q1", "Q2", "Q3", "Q4", "R1", "R2", "R3", "R4", "mu", "rho"}
-_NONNEG = {"Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "Q_wind", "bias_learning_start_s",
+_NONNEG = {"Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "Q_wind", "Q_gyro_scale",
+           "bias_learning_start_s",
            "stop_after_fault_s", "gps_rate_hz", "fault_time_s", "fault2_time_s", "drag_factor", "gust_sigma_m_s",
            "arming_delay_s", "helix_radius_m", "line_speed_m_s", "pfa_lower", "ft_pfa_lower"}
 
@@ -547,7 +569,7 @@ def check_value(name: str, value: Any, where: str) -> Any:
 #: still resumes and --verify-fmu still compares its records.  to_dict keeps every key.
 _HASH_OMIT_AT_DEFAULT = (("airframe",) + AIRFRAME_OVERRIDES
                          + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states",
-                            "keep_last_attitude", "estimator_airframe")
+                            "gyro_scale_states", "keep_last_attitude", "estimator_airframe", "smc_attitude_k_over_sigma_1_s")
                          + _AUG_OPTIONAL)
 
 
