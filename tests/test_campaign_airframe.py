@@ -135,11 +135,22 @@ _AUGMENTED_RUN = {"duration_s": 8.0, "fault_time_s": 6.0, "noise": "realistic", 
                   "keep_last_attitude": True, "Q3": 1e-5, "Q4": 1e-4, "bias_learning_start_s": 4.0}
 
 
+#: the recommended filter of campaigns 68-70: the whole airframe (motor lag on) in the plant and in
+#: the filters' process model, gyro bias and scale, magnetometer bias and wind states, in a wind,
+#: with the attitude loops' boundary layers widened
+_RECOMMENDED_RUN = {"duration_s": 8.0, "fault_time_s": 6.0, "noise": "realistic", "fault_tolerance": "on",
+                    "airframe": "recommended", "estimator_airframe": "nominal", "gyro_bias_states": True,
+                    "gyro_scale_states": True, "mag_bias_states": True, "wind_states": True, "wind_x_m_s": 1.0,
+                    "keep_last_attitude": True, "Q3": 1e-5, "Q4": 1e-4, "bias_learning_start_s": 4.0,
+                    "smc_attitude_k_over_sigma_1_s": 20.0}
+
+
 @pytest.mark.fmu
-@pytest.mark.parametrize("fixed", [_AIRFRAME_RUN, _AUGMENTED_RUN], ids=["airframe", "augmented-states"])
+@pytest.mark.parametrize("fixed", [_AIRFRAME_RUN, _AUGMENTED_RUN, _RECOMMENDED_RUN],
+                         ids=["airframe", "augmented-states", "recommended-21-states"])
 def test_verify_fmu_bit_identical(tmp_path, fmu_dir, fixed):
-    """The four FMUs fly the core path's numbers bit for bit with the airframe on, and with
-    every augmented filter state on."""
+    """The four FMUs fly the core path's numbers bit for bit with the airframe on, with every
+    augmented filter state on, and with the recommended filter (the airframe in its process model)."""
     spec = parse_spec({"campaign": {"name": "v", "runs": 1, "seed": 4}, "fixed": fixed})
     execute(spec, tmp_path, workers=1, progress=False, echo=lambda s: None)
     v = verify_fmu(spec, tmp_path, 1, fmu_dir, echo=lambda s: None)
