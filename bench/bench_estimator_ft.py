@@ -9,9 +9,10 @@ GPS 100 Hz, bench/run_all.record_flight) in the same process, interleaved.  Both
 are also run on a flight with a GPS position failure at half time (the cost of
 a rollback and of dead-reckoning).  Prints the median per-step time of each and
 their ratio (the issue's budget: new / old <= 1.2 with every sensor monitored).
-Also this revision with augmented states (issue 14): the recommended 18-state filter for
-real sensors (gyro and magnetometer bias) and every block on (25 states), against its own
-12-state filter.
+Also this revision with augmented states (issue 14): the 18-state filter (gyro and
+magnetometer bias), every block of the first set on (25 states), and the recommended
+21-state filter of campaigns 68-70 (gyro bias and scale factor, magnetometer bias, wind,
+with the airframe and its motor lag in the process model), against its own 12-state filter.
 """
 from __future__ import annotations
 
@@ -65,15 +66,19 @@ def main(argv=None) -> int:
     from run_all import record_flight
     from estimator_fmu.ftcekf import FTCEKF as New
     from estimator_fmu.config import FilterTuning
+    from plant_fmu.airframe import RECOMMENDED
     aug = {"new_18": (New, {"tuning": FilterTuning(gyro_bias_states=True, mag_bias_states=True)}),
            "new_25": (New, {"tuning": FilterTuning(gyro_bias_states=True, mag_bias_states=True,
-                                                   disturbance_states=True, drag_state=True)})}
+                                                   disturbance_states=True, drag_state=True)}),
+           "new_21af": (New, {"tuning": FilterTuning(gyro_bias_states=True, gyro_scale_states=True,
+                                                     mag_bias_states=True, wind_states=True,
+                                                     **{"process_" + k: v for k, v in RECOMMENDED.items()})})}
     rows = record_flight(a.steps)
     faulty = with_gps_failure(rows, a.steps // 2)
     with tempfile.TemporaryDirectory() as d:
         Old = load_baseline(a.baseline, Path(d))
         per_step_us(Old, rows[:200]), per_step_us(New, rows[:200])      # warm-up
-        res = {k: [] for k in ("old", "new", "old_gps", "new_gps", "new_18", "new_25")}
+        res = {k: [] for k in ("old", "new", "old_gps", "new_gps") + tuple(aug)}
         for _ in range(a.repeat):
             res["old"].append(per_step_us(Old, rows))
             res["new"].append(per_step_us(New, rows))
@@ -92,7 +97,8 @@ def main(argv=None) -> int:
           f"   ratio {statistics.median(ratios):.3f} [{min(ratios):.3f}-{max(ratios):.3f}]")
     print(f"  GPS position zero at half time: baseline {med['old_gps']:6.1f} us, this revision "
           f"{med['new_gps']:6.1f} us (rollback + dead reckoning; baseline does not see it)")
-    for k, label in (("new_18", "18 states (gyro + mag bias)"), ("new_25", "25 states (every block)")):
+    for k, label in (("new_18", "18 states (gyro + mag bias)"), ("new_25", "25 states (every block)"),
+                     ("new_21af", "21 states + airframe model")):
         r = [x / n for x, n in zip(res[k], res["new"])]
         print(f"  this revision, {label:<27s}: {med[k]:6.1f} us   / 12 states {statistics.median(r):.3f}")
     return 0
