@@ -338,3 +338,15 @@ class TestGyroScale:
         assert res.completed
         k_hat = res.extra["x_augmented"][res.t > 40.0][:, 3:6].mean(axis=0)
         np.testing.assert_allclose(k_hat, NOISE_PROFILES["realistic"].gyro_scale_error, atol=0.004)
+
+
+def test_slave_gyro_range_parameter():
+    """FTCEKF.fmu's saturation_gyro_rad_s: -1 takes the profile's range, 0 none, > 0 the value
+    given (a host whose gyro clips elsewhere than the profiles' MPU-6000 at 250 deg/s)."""
+    from test_estimator_slave import make_slave
+    sat = NOISE_PROFILES["realistic"].gyro_range_rad_s
+    assert make_slave(noise_profile="realistic").core._gyro_sat == sat
+    assert make_slave(noise_profile="realistic", saturation_gyro_rad_s=0.0).core._gyro_sat == 0.0
+    s = make_slave(saturation_gyro_rad_s=8.7)
+    assert s.core._gyro_sat == 8.7 and s.core.detector.config.saturation == 8.7
+    assert make_slave().core._gyro_sat == 0.0           # paper: no range

@@ -96,7 +96,8 @@ _SENSOR_PARAMS = (
 
 #: FMU variable of each configuration field whose name differs.
 _FIELD_TO_VARIABLE = {"mode": "detector_mode", "scenario": "mode", "lsb": "lsb_gyro_rad_s",
-                      "noise_std": "noise_std_gyro_rad_s", "calibration_s": "nis_calibration_s"}
+                      "noise_std": "noise_std_gyro_rad_s", "calibration_s": "nis_calibration_s",
+                      "saturation": "saturation_gyro_rad_s"}
 #: the same for the tests of mag, gps_pos, gps_vel (None: <field>_<sensor>)
 _SENSOR_FIELD_TO_VARIABLE = {"readmit_s": "readmit_{}_s", "lsb": "lsb_{}_uT", "noise_std": "noise_std_{}_uT",
                              "calibration_s": "nis_calibration_s", "stuck_pfa": "stuck_pfa"}
@@ -254,6 +255,10 @@ class FTCEKF(ProjectSlave):
             self.real(name, "parameter", unit=unit, min=-1.0, start=-1.0,
                       description=f"{what} for the quantization-aware stuck check; 0 = not quantized "
                                   "(lsb), -1 = the noise_profile's figure (paper: not quantized)")
+        self.real("saturation_gyro_rad_s", "parameter", unit="rad/s", min=-1.0, start=-1.0,
+                  description="the gyro's range: a reading at or beyond it is clipped, not a rate (the filters "
+                              "do not fuse that axis; the stuck check knows the clip value); 0 = none, "
+                              "-1 = the noise_profile's figure (paper: none)")
         self.real("stuck_pfa", "parameter", unit="1", min=0.0, max=0.5, start=_DETECTOR.stuck_pfa,
                   description="per-sample false-alarm probability of the stuck check of a quantized sensor, "
                               "in (0, 0.5): it sets the run of identical codes that fails the test")
@@ -390,6 +395,7 @@ class FTCEKF(ProjectSlave):
                                       arming_delay_s=float(self.arming_delay_s), rho=float(self.rho),
                                       lsb=_auto(self.lsb_gyro_rad_s), noise_std=_auto(self.noise_std_gyro_rad_s),
                                       stuck_pfa=float(self.stuck_pfa), calibration_s=_auto(self.nis_calibration_s),
+                                      saturation=_auto(self.saturation_gyro_rad_s),
                                       mu=float(self.mu), paper_w_source=self.paper_w_source)
             ft = self._fault_tolerance()
             core = FTCEKFCore(tuning, detector, self.mode, params, fault_tolerance=ft,
