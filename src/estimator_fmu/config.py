@@ -299,7 +299,8 @@ class FilterTuning:
         translational lift [m], the motor lag time constant [s] (each 0 = off, the paper's
         model) and the rotor thrust coefficient that gives the rotor speeds [N.s^2/rad^2].
         With any of the first four on, the filters predict with the true plant's airframe
-        code (still air) and its analytic Jacobian, and track the applied input through the
+        code (in still air, or in the wind of the wind states) and its analytic Jacobian, and
+        track the applied input through the
         lag from the commands; the drag state is then refused with rotor drag, inflow or
         lift (the same force twice).  :meth:`process_airframe` gives the Airframe.
     gyro_scale_states : bool

@@ -8,7 +8,10 @@ Process model: the plant's own nonlinear model, imported, not copied:
 X_bar = f(X_hat, U) is one classical RK4 step of
 :class:`plant_fmu.dynamics.QuadrotorModel` over Ts (eq. (36)), and the
 transition matrix is Phi = I + Ts df/dX with the model's analytic Jacobian
-(eq. (38)).  The filter knows no wind.
+(eq. (38)).  With an airframe in the process model (the ``airframe`` argument) f is
+the true plant's :class:`plant_fmu.airframe.AirframeRates`, integrated by the plant's
+own :func:`plant_fmu.airframe.airframe_rk4`.  The filter knows no wind unless it
+carries wind states.
 
 Hot path (a 12-state filter: every numpy call costs ~1 us of overhead, far
 more than its flops, so the number of calls per step is what counts):
@@ -43,7 +46,7 @@ from estimator_fmu.states import N_BASE, StateLayout
 
 N_X = N_BASE
 _HALF = np.array(0.5)
-_STILL_AIR = (0.0, 0.0, 0.0)    # the filter knows no wind
+_STILL_AIR = (0.0, 0.0, 0.0)    # the wind without wind states
 
 
 def _phi_flat(n: int) -> np.ndarray:
@@ -85,7 +88,7 @@ class CEKF:
     airframe : plant_fmu.airframe.Airframe
         Airframe effects in the process model (rotor drag, inflow, translational lift,
         motor lag): f is then the true plant's :class:`~plant_fmu.airframe.AirframeRates`
-        in still air, integrated by the plant's :func:`~plant_fmu.airframe.airframe_rk4`
+        in still air (or in the wind of the wind states), integrated by the plant's :func:`~plant_fmu.airframe.airframe_rk4`
         (one step), and Phi carries their analytic Jacobian terms.  A motor lag makes the
         filter track the applied input (:attr:`u_applied`) from the commands, as the plant's
         motors do.  Off by default (the paper's eqs. (1)-(4)); incompatible with the drag
@@ -288,8 +291,8 @@ class CEKF:
 
     def _predict_airframe(self, s: list, u: tuple, ob: float, dt_s: float) -> tuple:
         """eqs. (36), (38) with the airframe effects in the process model: the plant's own
-        airframe step (:func:`plant_fmu.airframe.airframe_rk4`, one RK4 step, still air)
-        and Phi = I + Ts df/dX with the airframe's analytic terms
+        airframe step (:func:`plant_fmu.airframe.airframe_rk4`, one RK4 step, in still air or
+        in the wind states' wind) and Phi = I + Ts df/dX with the airframe's analytic terms
         (:meth:`plant_fmu.airframe.AirframeRates.jacobian_terms`).
 
         With a motor lag the input over the step is the lagged one, from the applied input
