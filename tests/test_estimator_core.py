@@ -688,3 +688,62 @@ def test_monitor_state_round_trip():
     assert other.monitor.get_state() == est.monitor.get_state()
     with pytest.raises(ValueError, match="another configuration"):
         FTCEKF().set_state(st)           # a state with a monitor does not fit an FTCEKF without one
+
+
+class TestPrincipalBranch:
+    """(phi, theta, psi) and (phi + pi, pi - theta, psi + pi) are one rotation (eq. (25)): a
+    filter that drifts into the second branch (CEKF2, without the gyro, did in a realistic
+    helix and handed over a 176 deg roll) is mapped back to theta in [-pi/2, pi/2]."""
+
+    def _alias(self, x):
+        a = np.array(x, dtype=float)
+        a[0] += np.pi
+        a[1] = np.pi - a[1]
+        a[2] += np.pi
+        a[4] = -a[4]
+        return a
+
+    def test_the_map_keeps_every_prediction_and_the_innovation_covariance(self):
+        from estimator_fmu.ekf import CEKF
+        from estimator_fmu.measurement import CEKF1_CHANNELS, MeasurementStack
+        from plant_fmu.dynamics import QuadrotorModel, wrap_angle
+        rng = np.random.default_rng(3)
+        stack = MeasurementStack(CEKF1_CHANNELS, None, "body")
+        x = np.concatenate([rng.uniform(-0.6, 0.6, 3), rng.normal(0, 0.5, 3), rng.normal(0, 2, 6)])
+        A = rng.normal(size=(12, 12))
+        P = A @ A.T * 1e-3 + np.eye(12) * 1e-4
+        f = CEKF(QuadrotorModel(), stack, np.zeros(12), self._alias(x), 1e-3)
+        f.P = P
+        h_alias, H_alias = np.zeros(12), stack.new_jacobian()
+        stack.evaluate(f.x, h_alias, H_alias)
+        S_alias = H_alias @ P @ H_alias.T
+        f._principal_branch()
+        np.testing.assert_allclose([wrap_angle(v - w) for v, w in zip(f.x[:3], x[:3])], 0.0, atol=1e-12)
+        np.testing.assert_allclose(f.x[3:], x[3:], atol=1e-12)
+        assert f.branch_flips == 1
+        h, H = np.zeros(12), stack.new_jacobian()
+        stack.evaluate(f.x, h, H)
+        np.testing.assert_allclose(h, h_alias, atol=1e-12)           # the same readings predicted
+        np.testing.assert_allclose(H @ f.P @ H.T, S_alias, atol=1e-12)   # the same innovation covariance
+        f._principal_branch()                                           # in the branch: nothing changes
+        assert f.branch_flips == 1
+
+    def test_predict_and_update_map_back_and_the_paper_branch_is_untouched(self):
+        from estimator_fmu.ekf import CEKF
+        from estimator_fmu.measurement import CEKF2_CHANNELS, MeasurementStack
+        from plant_fmu.dynamics import QuadrotorModel
+        stack = MeasurementStack(CEKF2_CHANNELS, None, "body")
+        u = (4.8, 0.0, 0.0, 0.0)
+        x0 = np.zeros(12)
+        x0[1], x0[4] = 0.5 * np.pi - 1e-4, 1.0          # pitching up through 90 deg
+        f = CEKF(QuadrotorModel(), stack, np.zeros(12), x0, 1e-3)
+        f.predict(u, 0.01)
+        assert f.branch_flips == 1 and abs(f.x[1]) <= 0.5 * np.pi and f.x[4] < 0.0
+        g = CEKF(QuadrotorModel(), stack, np.zeros(12), np.zeros(12), 1e-3)
+        z = np.zeros(12)
+        v = np.zeros(12)
+        for _ in range(20):
+            g.predict(u, 0.01)
+            g.linearize(z, v)
+            g.update()
+        assert g.branch_flips == 0

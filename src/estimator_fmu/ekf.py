@@ -46,6 +46,7 @@ from estimator_fmu.states import N_BASE, StateLayout
 
 N_X = N_BASE
 _HALF = np.array(0.5)
+_HALF_PI = 0.5 * math.pi
 _STILL_AIR = (0.0, 0.0, 0.0)    # the wind without wind states
 
 
@@ -193,6 +194,8 @@ class CEKF:
         self.learn_mask: np.ndarray | None = None
         self.healthy = True
         self.update_ok = True       # False if S was not positive definite at the last update
+        #: times the Euler angles were mapped back to theta in [-pi/2, pi/2] (:meth:`_principal_branch`)
+        self.branch_flips = 0
         # measurement buffers
         self.z = np.zeros(m)
         self.mask = np.zeros(m)
@@ -283,6 +286,8 @@ class CEKF:
         np.dot(Phi, P, self._T)
         np.dot(self._T, self._PhiT, P)
         np.add(P, self._Q, P)
+        if not (-_HALF_PI <= s[1] <= _HALF_PI and -math.pi <= s[0] < math.pi):
+            self._principal_branch()       # after P_bar: Phi maps the old branch's coordinates
         # (P is symmetrised once per cycle, after the update; the asymmetry left by
         # the two products here is at round-off level and dpotrf reads one triangle.)
         self._linearized = False
@@ -325,6 +330,29 @@ class CEKF:
         if self._lag:
             self._xP[-5:] = u_end + (1.0,)
         return s
+
+    def _principal_branch(self) -> None:
+        """Put the Euler angles back in the branch the model is written for: phi in [-pi, pi),
+        theta in [-pi/2, pi/2].  (phi, theta, psi) and (phi + pi, pi - theta, psi + pi) are the
+        same rotation (eq. (25)), with the same body rates for (phi_dot, -theta_dot, psi_dot),
+        so every reading predicts the same; but eqs. (1)-(4) hold in the first branch only,
+        and a filter without the gyro (CEKF2) can drift into the second, where the paper's
+        attitude dynamics answer a torque with the wrong sign.  The map is its own Jacobian
+        diag(1, -1, 1) on (angles, rates): P's theta and theta_dot rows and columns change sign."""
+        x = self._x
+        phi, theta = x.item(0), x.item(1)
+        theta = wrap_angle(theta)
+        if not -_HALF_PI <= theta <= _HALF_PI:
+            theta = (math.pi if theta > 0.0 else -math.pi) - theta
+            phi += math.pi
+            x[2] = wrap_angle(x.item(2) + math.pi)
+            x[4] = -x.item(4)
+            P = self._P
+            P[(1, 4), :] *= -1.0
+            P[:, (1, 4)] *= -1.0
+            self.branch_flips += 1
+        x[0] = wrap_angle(phi)
+        x[1] = theta
 
     @property
     def u_applied(self) -> tuple | None:
@@ -441,9 +469,10 @@ class CEKF:
         np.dot(K, self.nu, self._dx)
         x = self._x
         np.add(x, self._dx, x)
-        psi = x.item(2)
+        phi, theta, psi = x.item(0), x.item(1), x.item(2)
         if not -math.pi <= psi < math.pi:
             x[2] = wrap_angle(psi)
+        flip = not (-_HALF_PI <= theta <= _HALF_PI and -math.pi <= phi < math.pi)
         # eq. (35) in Joseph form: P_hat = (I - K H) P_bar (I - K H)^T + K R K^T.
         # The printed (I - K H) P_bar is algebraically equal for the optimal K but
         # loses symmetry and positive semi-definiteness under round-off (it is a
@@ -461,6 +490,8 @@ class CEKF:
         # symmetrise, P <- (P + P^T) / 2 (as _symmetrize), and check health (as _check_health)
         np.add(P, self._PT, self._T)
         np.multiply(self._T, _HALF, P)
+        if flip:
+            self._principal_branch()
         self.update_ok = True
         if not math.isfinite(float(np.dot(self._xP, self._ones))):
             self.healthy = False
