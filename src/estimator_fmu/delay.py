@@ -12,8 +12,8 @@ horizon):
 * the core steps to the horizon h = n - D with the input of h and the readings
   *valid at h* (received at h + latency), so each is fused at its time of validity;
 * the output is the core's estimate at h propagated to n through the same process
-  model (:meth:`estimator_fmu.ekf.CEKF.propagate`) with the inputs of h + 1 .. n (state only; the sigma outputs are the
-  horizon's, so they are D steps old).
+  model (:meth:`estimator_fmu.ekf.CEKF.propagate`) with the inputs of h + 1 .. n
+  (state only; the sigma outputs are the horizon's, so they are D steps old).
 
 Everything the core reports (fault flags, statistics, detection times) is on its
 own, delayed, time base: a detection time is the validity time of the reading

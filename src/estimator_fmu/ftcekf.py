@@ -119,7 +119,7 @@ class FTCEKF:
         self._m_e = m_e
         self.layout = lay = tuning.layout()
         p0 = tuning.p0()
-        self.process_airframe = af = tuning.process_airframe()
+        af = tuning.process_airframe()
         self.cekf1 = CEKF(self.model, MeasurementStack(CEKF1_CHANNELS, r, tuning.gyro_model, m_e, lay),
                           q, tuning.X0, p0, af)
         self.cekf2 = (CEKF(self.model, MeasurementStack(CEKF2_CHANNELS, r, tuning.gyro_model, m_e, lay),

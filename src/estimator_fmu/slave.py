@@ -217,7 +217,8 @@ class FTCEKF(ProjectSlave):
         for name in PROCESS_AIRFRAME:
             base = name[len("process_"):]
             self.real(name, "parameter", unit=AIRFRAME_UNITS[base], min=0.0, start=getattr(_TUNING, name),
-                      description=f"the filters' process model (the plant's airframe code, still air): {AIRFRAME_DESCRIPTIONS[base]}")
+                      description=f"the filters' process model (the plant's airframe code, in still air or in "
+                                  f"the wind of wind_states): {AIRFRAME_DESCRIPTIONS[base]}")
         for switch, words, blocks in _AUG_PARAMS:
             self.boolean(switch, "parameter", start=False,
                          description=f"augment both filters with {words} (estimator_fmu.states); off in the paper")
