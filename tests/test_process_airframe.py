@@ -245,3 +245,35 @@ def test_wind_states_find_a_steady_wind():
             w_hat = res.extra["x_augmented"][late][:, -2:]
             np.testing.assert_allclose(w_hat.mean(axis=0), (1.5, -1.0), atol=0.3)
     assert np.all(err[True] < 0.5 * err[False]), err
+
+
+#: draw 105 of campaign 69 (examples/campaigns/69_realistic_nominal_1000_airframe_model.toml), the
+#: figure-8 on which the recommended filter declared a healthy gyro at 47.5 s, cut to 20 s
+DRAW_105 = {"seed": 1364946378, "noise": "realistic", "trajectory": "figure8", "helix_radius_m": 1.6051568506307488,
+            "helix_omega_rad_s": 0.6592418568686348, "helix_climb_m_s": 0.8660099647661758,
+            "helix_phase_rad": 2.7254870684889165, "airframe": "recommended", "estimator_airframe": "nominal",
+            "Q3": 1e-5, "Q4": 1e-4, "gyro_bias_states": True, "mag_bias_states": True, "gyro_scale_states": True,
+            "wind_states": True, "keep_last_attitude": True, "fault_tolerance": "on", "fault_mode": "none",
+            "duration_s": 20.0, "fault_time_s": 10.0}
+
+
+def test_wind_states_are_held_with_the_bias_states():
+    """The wind states take no correction before bias_learning_start_s, as the bias states: on a
+    windless figure-8 they otherwise soak up the attitude error of the convergence from X0
+    (about -1.2 m/s at 5 s and -3 m/s at 20 s), and through the translational lift the gyro
+    scale factors follow (3-6 % off the sensor's 1 / -1.5 / 2 %): campaign 69's gyro false alarm
+    at 47.5 s, in a 250 deg/s burst of the chattering controller."""
+    from cosim.studies.campaign.params import make_params
+    from cosim.flight.coreloop import Record, simulate
+    from sensors_fmu.models import REALISTIC_PROFILE
+    p = make_params(DRAW_105)
+    res = simulate(p.loop_config(), Record.FILTERS)
+    assert res.completed and not res.extra["events"]
+    blocks = res.extra["augmented_blocks"]
+    assert blocks == ("gyro_bias", "gyro_scale", "mag_bias", "wind")
+    xa, t = res.extra["x_augmented"], res.t
+    start = FilterTuning().bias_learning_start_s
+    assert np.all(xa[t < start - 0.005, -2:] == 0.0)             # held: exactly the initial estimate
+    assert np.any(xa[t > start + 0.005, -2:] != 0.0)             # and learning afterwards
+    assert np.all(np.abs(xa[-1, -2:]) < 1.0), xa[-1, -2:]        # no wind blows: |w_hat| < 1 m/s
+    np.testing.assert_allclose(xa[-1, 3:6], REALISTIC_PROFILE.gyro_scale_error, atol=0.01)

@@ -312,14 +312,18 @@ class FilterTuning:
         (a 3 % sigma: the MPU-6000's sensitivity tolerance).
     wind_states : bool
         Horizontal wind states (w_x, w_y) [m/s] (estimator_fmu.states), on which the process
-        model's drag acts; only with rotor drag in it (``process_rotor_drag_kd`` > 0).
+        model's drag acts; only with rotor drag in it (``process_rotor_drag_kd`` > 0); held
+        with the bias states before ``bias_learning_start_s``.
     Q_wind, P0_wind : float
         [(m/s)^2] per step (a 0.01 m/s step: 1.4 m/s over 200 s) and initially (2 m/s sigma).
     bias_learning_start_s : float
-        [s] the bias states take no correction before this time (their Kalman gain rows
-        are zero): while the attitude converges from X0 (the paper's 60 deg yaw error) the
-        innovations are its error, which a bias state would otherwise absorb, and a
-        hard-iron offset is not separable from the heading until the vehicle moves.
+        [s] the bias states (and the scale-factor and wind states) take no correction before
+        this time (their Kalman gain rows are zero): while the attitude converges from X0
+        (the paper's 60 deg yaw error) the innovations are its error, which a bias state would
+        otherwise absorb, and a hard-iron offset is not separable from the heading until the
+        vehicle moves.  The wind, through the drag, trades against the tilt: learning from
+        t = 0 it took -3 m/s on a windless figure-8, and the gyro scale factors 3-6 % of error
+        with it through the translational lift (campaign 69's gyro false alarm).
     """
 
     Q1: float = Q_PRESETS["not_optimized"][0]

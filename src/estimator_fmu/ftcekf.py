@@ -52,6 +52,8 @@ _NON_GYRO = ("mag", "gps_pos", "gps_vel")
 ISOLATION_MARGIN = 0.8
 #: codes of the windowed tests, whose declaration is confirmed by leave-one-out replays
 _WINDOW_CODES = (TEST_CODE["nis_upper"], TEST_CODE["nis_lower"])
+#: Augmented blocks held (zero gain, their P kept in S) until FilterTuning.bias_learning_start_s.
+HELD_BLOCKS: tuple[str, ...] = ("gyro_bias", "gyro_scale", "mag_bias", "wind")
 
 
 class FTCEKF:
@@ -161,7 +163,7 @@ class FTCEKF:
         # bias states held until bias_learning_start_s (FilterTuning)
         self._hold_until_s: float | None = None
         self._hold_mask: np.ndarray | None = None
-        hold = np.array(lay.mask_without(("gyro_bias", "gyro_scale", "mag_bias")))
+        hold = np.array(lay.mask_without(HELD_BLOCKS))
         if hold.min() == 0.0 and tuning.bias_learning_start_s > 0.0:
             self._hold_until_s = tuning.bias_learning_start_s
             self._hold_mask = hold

@@ -212,8 +212,9 @@ class FTCEKF(ProjectSlave):
         self.real("P0", "parameter", min=0.0, start=_TUNING.P0,
                   description="initial covariance P0 * I(12) (variance in each state's unit squared), > 0")
         self.real("bias_learning_start_s", "parameter", unit="s", min=0.0, start=_TUNING.bias_learning_start_s,
-                  description="the bias states (gyro_bias_states, mag_bias_states) take no correction before "
-                              "this time [s]: the attitude converges from X0 first")
+                  description="the bias, scale-factor and wind states (gyro_bias_states, mag_bias_states, "
+                              "gyro_scale_states, wind_states) take no correction before this time [s]: the "
+                              "attitude converges from X0 first")
         for name in PROCESS_AIRFRAME:
             base = name[len("process_"):]
             self.real(name, "parameter", unit=AIRFRAME_UNITS[base], min=0.0, start=getattr(_TUNING, name),
