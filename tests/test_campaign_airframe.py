@@ -24,7 +24,7 @@ SHORT = {"duration_s": 5.0, "fault_time_s": 4.0, "wind_x_m_s": 1.0}
 LATE_KEYS = AF_KEYS + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "keep_last_attitude",
                        "estimator_airframe", "wind_states", "gyro_scale_states", "smc_attitude_k_over_sigma_1_s",
                        "Q_gyro_bias", "Q_mag_bias", "Q_dist_torque",
-                       "Q_dist_force", "Q_drag", "Q_wind", "Q_gyro_scale", "bias_learning_start_s")
+                       "Q_dist_force", "Q_drag", "Q_wind", "Q_gyro_scale", "bias_learning_start_s", "ft_window_gps_pos")
 
 
 def _old_style(d: dict) -> dict:
@@ -142,7 +142,7 @@ _RECOMMENDED_RUN = {"duration_s": 8.0, "fault_time_s": 6.0, "noise": "realistic"
                     "airframe": "recommended", "estimator_airframe": "nominal", "gyro_bias_states": True,
                     "gyro_scale_states": True, "mag_bias_states": True, "wind_states": True, "wind_x_m_s": 1.0,
                     "keep_last_attitude": True, "Q3": 1e-5, "Q4": 1e-4, "bias_learning_start_s": 4.0,
-                    "smc_attitude_k_over_sigma_1_s": 20.0}
+                    "smc_attitude_k_over_sigma_1_s": 20.0, "ft_window_gps_pos": 1}
 
 
 @pytest.mark.fmu
@@ -176,3 +176,48 @@ def test_smc_attitude_boundary_layers_key():
     from cosim.studies.campaign.params import check_value
     with pytest.raises(SpecError, match="smc_attitude_k_over_sigma_1_s = 0.0, must be > 0"):
         check_value("smc_attitude_k_over_sigma_1_s", 0.0, "spec [fixed]")
+
+
+def test_gps_position_window_key():
+    """ft_window_gps_pos sets the GPS position test's window alone, on both paths (0 = ft_window),
+    and is left out of the hash of older runs at 0."""
+    p = make_params({"ft_window": 40, "ft_window_gps_pos": 1})
+    ft = p.fault_tolerance_config()
+    assert (ft.gps_pos.window, ft.mag.window, ft.gps_vel.window) == (1, 40, 40)
+    est = p.scenario().parameters["FTCEKF"]
+    assert (est["window_gps_pos"], est["window_mag"], est["window_gps_vel"]) == (1, 40, 40)
+    d = make_params({"ft_window": 40}).fault_tolerance_config()
+    assert d.gps_pos.window == 40
+    assert params_hash(make_params({})) == params_hash(make_params({"ft_window_gps_pos": 0}))
+    from cosim.studies.campaign.params import check_value
+    with pytest.raises(SpecError, match="ft_window_gps_pos = -1, must be an integer >= 0"):
+        check_value("ft_window_gps_pos", -1, "spec [fixed]")
+
+
+#: draw 244 of campaign 69 (hover), cut at 150 s: the realistic receiver's vertical Gauss-Markov
+#: error (sigma 3.18 m, tau 60 s) climbs to about 9 m at 145 s, and the 50-sample window test
+#: declared the healthy GPS position at 147.0 s (on the helix and the figure-8 of that draw too)
+DRAW_244_HOVER = {"seed": 277715960, "noise": "realistic", "trajectory": "hover", "airframe": "recommended",
+                  "estimator_airframe": "nominal", "Q3": 1e-5, "Q4": 1e-4, "gyro_bias_states": True,
+                  "mag_bias_states": True, "gyro_scale_states": True, "wind_states": True,
+                  "keep_last_attitude": True, "fault_tolerance": "on", "fault_mode": "none", "duration_s": 150.0}
+
+
+def test_per_sample_gps_position_test_rides_out_a_gauss_markov_excursion():
+    """With ft_window_gps_pos = 1 the GPS position test does not declare the healthy receiver
+    through a 2.5-sigma excursion of its correlated error."""
+    from cosim.flight.coreloop import Record, simulate
+    from sensors_fmu.core import SensorSuite
+    from sensors_fmu.models import REALISTIC_PROFILE
+    p = make_params(dict(DRAW_244_HOVER, ft_window_gps_pos=1))
+    cfg = p.loop_config()
+    sensors = SensorSuite("realistic", dt_s=cfg.step_size_s, seed=cfg.seed)
+    worst = 0.0
+    for k in range(14_800):              # the error process alone (the truth: at rest)
+        sensors.measure(np.zeros(12), k)
+        if k >= 14_000:
+            worst = max(worst, abs(sensors.gps_pos[2]))
+    assert worst > 2.5 * REALISTIC_PROFILE.sigma_gps_pos_z_m
+    res = simulate(cfg, Record.FILTERS)
+    assert res.completed
+    assert not [e for e in res.extra["events"] if e["sensor"] == "gps_pos"], res.extra["events"]

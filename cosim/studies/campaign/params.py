@@ -196,6 +196,11 @@ class RunParams:
     ft_pfa_lower: float = _ST.pfa_lower
     ft_stuck_count: int = _ST.stuck_count
     ft_persistence: int = _ST.persistence
+    #: window of the GPS position test alone [GPS samples]; 0 = ft_window.  1 (a per-sample test)
+    #: for a receiver whose position error is correlated over far more than the window (the
+    #: ``realistic`` receiver's Gauss-Markov error, tau = 60 s): the samples of a window are then
+    #: not independent evidence, and a window sum counts one slow excursion 50 times
+    ft_window_gps_pos: int = 0
     #: real-sensor tests (estimator_fmu.calibration) of every sensor: NIS calibration after arming
     #: [s] (-1 = the profile's default: off for "paper", 20 s otherwise; 0 = off) and the
     #: quantization-aware stuck check (the profile's LSB and noise; False = as if unquantized)
@@ -310,9 +315,13 @@ class RunParams:
                                        *(float(getattr(self, pre + k)) for k in ("time_s", "magnitude", "probability"))))
         return tuple(out)
 
+    def _ft_window(self, sensor: str) -> int:
+        """The window [samples] of ``sensor``'s test: ft_window, or ft_window_gps_pos (if > 0)."""
+        return self.ft_window_gps_pos if sensor == "gps_pos" and self.ft_window_gps_pos > 0 else self.ft_window
+
     def fault_tolerance_config(self) -> FaultToleranceConfig:
         """The estimator's every-sensor layer of this run."""
-        tests = {sn: SensorTestConfig(enabled=bool(getattr(self, f"monitor_{sn}")), window=self.ft_window,
+        tests = {sn: SensorTestConfig(enabled=bool(getattr(self, f"monitor_{sn}")), window=self._ft_window(sn),
                                       pfa_upper=self.ft_pfa_upper, pfa_lower=self.ft_pfa_lower,
                                       stuck_count=self.ft_stuck_count, persistence=self.ft_persistence,
                                       **self._real_sensor_settings())
@@ -460,7 +469,7 @@ class RunParams:
         est.update(fault_tolerance=self.fault_tolerance,
                    **{f"monitor_{sn}": bool(getattr(self, f"monitor_{sn}")) for sn in ("gyro",) + FT_SENSORS})
         for sn in FT_SENSORS:
-            est.update({f"window_{sn}": self.ft_window, f"pfa_upper_{sn}": self.ft_pfa_upper,
+            est.update({f"window_{sn}": self._ft_window(sn), f"pfa_upper_{sn}": self.ft_pfa_upper,
                         f"pfa_lower_{sn}": self.ft_pfa_lower, f"stuck_count_{sn}": self.ft_stuck_count,
                         f"persistence_{sn}": self.ft_persistence})
         est.update(noise_profile=self.noise, nis_calibration_s=float(self.nis_calibration_s),
@@ -548,7 +557,8 @@ def check_value(name: str, value: Any, where: str) -> Any:
         if isinstance(value, bool) or not isinstance(value, int):
             raise SpecError(f"{where}: {name} = {value!r}, expected an integer")
         lo = {"seed": 0, "window": 1, "persistence": 1, "stuck_count": 0,
-              "ft_window": 1, "ft_persistence": 1, "ft_stuck_count": 0, "latency_gps_steps": 0}[name]
+              "ft_window": 1, "ft_persistence": 1, "ft_stuck_count": 0, "latency_gps_steps": 0,
+              "ft_window_gps_pos": 0}[name]
         if value < lo or (name in ("stuck_count", "ft_stuck_count") and value == 1):
             extra = " (0 disables, else >= 2)" if name.endswith("stuck_count") else ""
             raise SpecError(f"{where}: {name} = {value!r}, must be an integer >= {lo}{extra}")
@@ -569,7 +579,8 @@ def check_value(name: str, value: Any, where: str) -> Any:
 #: still resumes and --verify-fmu still compares its records.  to_dict keeps every key.
 _HASH_OMIT_AT_DEFAULT = (("airframe",) + AIRFRAME_OVERRIDES
                          + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states",
-                            "gyro_scale_states", "keep_last_attitude", "estimator_airframe", "smc_attitude_k_over_sigma_1_s")
+                            "gyro_scale_states", "keep_last_attitude", "estimator_airframe", "smc_attitude_k_over_sigma_1_s",
+                            "ft_window_gps_pos")
                          + _AUG_OPTIONAL)
 
 
