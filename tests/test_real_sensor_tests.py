@@ -82,8 +82,8 @@ def test_calibration_moments():
     cal = NisCalibration(0.0, 100.0)
     for i, v in enumerate(_chi2_3(rng, 20_000)):
         cal.add(i * 0.001, float(v))
-    a, k1 = cal.scale()
-    assert a == pytest.approx(1.0, abs=0.05) and k1 == pytest.approx(3.0, rel=0.05)
+    a, k1, r = cal.scale()
+    assert a == pytest.approx(1.0, abs=0.05) and k1 == pytest.approx(3.0, rel=0.05) and r < 0.03
     cal = NisCalibration(0.0, 100.0)
     for i, v in enumerate(_chi2_3(rng, 20_000, 0.1)):
         cal.add(i * 0.001, float(v))
@@ -238,7 +238,7 @@ def test_a_calibrated_bias_is_not_taken_for_a_noise_free_constant():
         cal.add(i * 0.2, float(v))
     m, v, _ = cal.moments()
     assert m == pytest.approx(45.0, rel=0.1) and 2 * m * m / v > 50      # the bias's signature
-    a, k1 = cal.scale()
+    a, k1, _ = cal.scale()
     assert k1 == 3.0 and a * k1 == pytest.approx(m)
     cfg = SensorTestConfig(calibration_s=20.0)
     mon = SensorMonitor("gps_vel", cfg, 5.0)
@@ -290,3 +290,49 @@ def test_a_gyro_at_its_range_is_not_stuck_but_a_stuck_one_still_is():
     assert fly(DetectorConfig(saturation=sat, **base), stuck)[1] == "stuck"
     mon = SensorMonitor("gyro", SensorTestConfig(saturation=sat, lsb=0.0), 0.0)
     assert [mon.step(k * 0.01, [-sat, 0.0 + k, 1.0 + k], 3.0) for k in range(20)] == [0] * 20
+
+
+def test_ar1_sum_factor_is_the_variance_of_a_short_sum():
+    """h_c of calibration.ar1_sum_factor: the closed form against the defining sum, h_1 = 1, its
+    limit (1 + r) / (1 - r), and the variance of sums of c samples of a simulated AR(1) sequence."""
+    from estimator_fmu.calibration import ar1_sum_factor
+    for r in (0.0, 0.3, 0.9, 0.99):
+        for c in (1, 2, 7, 50):
+            direct = 1.0 + 2.0 * sum((1.0 - k / c) * r ** k for k in range(1, c))
+            assert ar1_sum_factor(c, r) == pytest.approx(direct, rel=1e-12)
+    assert ar1_sum_factor(1, 0.9) == 1.0
+    assert ar1_sum_factor(100_000, 0.9) == pytest.approx(19.0, rel=1e-3)
+    rng = np.random.default_rng(11)
+    r, n = 0.9, 400_000
+    e = rng.standard_normal(n) * math.sqrt(1.0 - r * r)
+    x = np.empty(n)
+    x[0] = rng.standard_normal()
+    for i in range(1, n):
+        x[i] = r * x[i - 1] + e[i]
+    for c in (1, 5, 50):
+        sums = x[: n - n % c].reshape(-1, c).sum(axis=1)
+        assert np.var(sums) / c == pytest.approx(ar1_sum_factor(c, r), rel=0.06)
+
+
+def test_a_correlated_calibration_leaves_a_one_sample_test_its_threshold():
+    """A per-sample test (window 1) calibrated on a strongly correlated NIS (lag-1 r ~ 0.9, the
+    realistic GPS position's) keeps the one-sample spread: its threshold is the plain chi2(3) one,
+    and a jump to 1.5 times it is declared.  Counting the correlation factor (1 + r) / (1 - r) into
+    one sample, as the asymptotic model did, set the threshold at 4 times the chi-square one (a
+    20 m GPS position bias on a helix went undeclared)."""
+    rng = np.random.default_rng(12)
+    cfg = SensorTestConfig(window=1, calibration_s=20.0)
+    mon = SensorMonitor("gps_pos", cfg, 5.0)
+    t, v = 0.0, 0.4
+    for e in _chi2_3(rng, 130, 0.14):                 # 5 s + the 20 s calibration at 5 Hz
+        v = 0.9 * v + 0.1 * float(e)
+        mon.step(t, [t, t, t], v)
+        t += 0.2
+    a, k1, r = mon.calibration.scale()
+    assert mon.calibration.done and r > 0.6
+    plain = float(chdtri(3, 1e-8))
+    assert mon._up == [plain]
+    for _ in range(3):
+        mon.step(t, [t, t, t], 1.5 * plain)
+        t += 0.2
+    assert mon.fault and mon.test_code == 1

@@ -11,14 +11,22 @@ sum of c independent samples is chi2(3c).  With an R that is not the true noise
 (a bias counted as noise, a correlated GPS error, model mismatch) neither holds:
 the mean is off 3, the spread off 6, and successive samples are correlated.  The
 calibration measures, over ``calibration_s`` after arming, the NIS mean m, its
-variance v and its lag-1 autocorrelation r, and models the window sum of c samples
-by the moment-matched scaled chi-square (Satterthwaite)
+variance v and its lag-1 autocorrelation r, and models one sample and the window sum
+of c samples by moment-matched scaled chi-squares (Satterthwaite):
 
-    W_c ~ a chi2(k1 c),   a = v f / (2 m),   k1 = 2 m^2 / (v f),   f = (1 + r) / (1 - r),
+    NIS ~ a chi2(k1),           a = v / (2 m),   k1 = 2 m^2 / v,
+    W_c ~ a h_c chi2(k1 c / h_c),   h_c = (1 + r) / (1 - r) - 2 r (1 - r^c) / (c (1 - r)^2),
 
-whose mean c m and variance c v f are those of a sum of c samples of an AR(1)
-sequence with that mean, variance and correlation.  The uncalibrated test is the
-case m = 3, v = 6, r = 0 (a = 1, k1 = 3): bit for bit the plain chi2(3c) quantiles.
+whose mean c m and variance c v h_c are exactly those of a sum of c successive samples of
+an AR(1) sequence with that mean, variance and correlation (:func:`ar1_sum_factor`; h_1 = 1,
+h_c -> (1 + r) / (1 - r) for c >> 1 / (1 - r)).  The short sums matter: a test restarted
+after a re-admission starts at c = 1, and a per-sample test (window 1, the GPS position of a
+receiver whose error is correlated over a minute) is c = 1 throughout; the asymptotic factor
+there counted one sample's spread (1 + r) / (1 - r) times, 20 times for the realistic GPS
+position, and set its one-sample threshold at 4 times the chi-square one.  The uncalibrated
+test is the case m = 3, v = 6, r = 0 (a = 1, k1 = 3, h_c = 1): bit for bit the plain chi2(3c)
+quantiles.  The correlation is taken in [0, r_max], (1 + r_max) / (1 - r_max) =
+:data:`MAX_CORRELATION_FACTOR`.
 The calibrated mean is clamped to [3 / MAX_SCALE, 3 MAX_SCALE]: a sensor that
 is already far off during the calibration is not calibrated into health.  And a
 calibration only ever relaxes a test (:func:`window_thresholds`): the upper
@@ -35,8 +43,8 @@ its magnetometer hard-iron offset gives it: gps_vel NIS mean 45 with variance 30
 Such a bias drifts on the filter's own time scales (minutes), which a calibration of
 20 s cannot see; with k1 ~ 100 the threshold at 1e-8 sat 12 % above the mean, and the
 bias's drift crossed it first in all 8 nominal hovers of 60_realistic.toml.  With the cap
-the calibration claims no more than "R is off by the factor m / 3": W_c ~ (m / 3) chi2(3 c),
-whose threshold at 1e-8 over 50 samples is 1.79 m.
+the calibration claims no more than "R is off by the factor m / 3": without correlation
+W_c ~ (m / 3) chi2(3 c), whose threshold at 1e-8 over 50 samples is 1.79 m.
 
 Stuck check
 -----------
@@ -61,8 +69,10 @@ from scipy.special import chdtri, gammaincinv, ndtr
 
 #: Bound on the calibrated NIS scale m / 3 (and its inverse).
 MAX_SCALE = 30.0
-#: Bound on the correlation factor f = (1 + r) / (1 - r) of the calibration.
+#: Bound on the correlation factor f = (1 + r) / (1 - r) of the calibration (a long sum's
+#: variance over that of independent samples).
 MAX_CORRELATION_FACTOR = 50.0
+_R_MAX = (MAX_CORRELATION_FACTOR - 1.0) / (MAX_CORRELATION_FACTOR + 1.0)
 #: Bound on the calibrated degrees of freedom per NIS sample, k1 (module docstring): the
 #: most a zero-mean 3-vector innovation can have, whatever its covariance.
 MAX_DOF_PER_SAMPLE = 3.0
@@ -72,23 +82,44 @@ MAX_STUCK_RUN = 10_000
 _NAN = float("nan")
 
 
-def window_thresholds(n: int, pfa_upper: float, pfa_lower: float, a: float = 1.0,
-                      k1: float = 3.0) -> tuple[list[float], list[float]]:
-    """Thresholds on the window sum of c = 1..n NIS samples, W_c ~ a chi2(k1 c):
-    (upper, lower) lists of n values; the lower ones are -inf when pfa_lower = 0.
+def ar1_sum_factor(c: int, r: float) -> float:
+    """h_c = Var(sum of c successive samples) / (c Var(one sample)) of a stationary AR(1)
+    sequence with lag-1 correlation r in [0, 1): 1 + 2 sum_{k=1}^{c-1} (1 - k / c) r^k."""
+    if r == 0.0 or c <= 1:
+        return 1.0
+    return (1.0 + r) / (1.0 - r) - 2.0 * r * (1.0 - r ** c) / (c * (1.0 - r) ** 2)
 
-    A calibrated model (a, k1) != (1, 3) only ever relaxes a test: the upper
+
+def sum_model(c: int, a: float = 1.0, k1: float = 3.0, r: float = 0.0) -> tuple[float, float]:
+    """(a_c, k_c) of the window sum of c samples, W_c ~ a_c chi2(k_c), for the per-sample
+    model NIS ~ a chi2(k1) with lag-1 correlation r (module docstring)."""
+    h = ar1_sum_factor(c, r)
+    return a * h, k1 * c / h
+
+
+def window_thresholds(n: int, pfa_upper: float, pfa_lower: float, a: float = 1.0,
+                      k1: float = 3.0, r: float = 0.0) -> tuple[list[float], list[float]]:
+    """Thresholds on the window sum of c = 1..n NIS samples, W_c ~ a_c chi2(k_c)
+    (:func:`sum_model` of the per-sample model (a, k1, r)): (upper, lower) lists of n values;
+    the lower ones are -inf when pfa_lower = 0.
+
+    A calibrated model (a, k1, r) != (1, 3, 0) only ever relaxes a test: the upper
     threshold is the larger of the calibrated and the plain chi2(3c) one, the lower
     the smaller.  A sensor quieter than its R (a bias counted as noise and absorbed by
     the state) keeps the plain upper test, so an error the size of its R is not a
     fault; one noisier than its R keeps the plain lower test."""
-    up = [a * float(chdtri(k1 * c, pfa_upper)) for c in range(1, n + 1)]
-    lo = ([a * float(2.0 * gammaincinv(0.5 * k1 * c, pfa_lower)) for c in range(1, n + 1)]
+    if (a, k1, r) == (1.0, 3.0, 0.0):
+        up = [float(chdtri(3.0 * c, pfa_upper)) for c in range(1, n + 1)]
+        lo = ([float(2.0 * gammaincinv(1.5 * c, pfa_lower)) for c in range(1, n + 1)]
+              if pfa_lower > 0.0 else [-math.inf] * n)
+        return up, lo
+    models = [sum_model(c, a, k1, r) for c in range(1, n + 1)]
+    up = [ac * float(chdtri(kc, pfa_upper)) for ac, kc in models]
+    lo = ([ac * float(2.0 * gammaincinv(0.5 * kc, pfa_lower)) for ac, kc in models]
           if pfa_lower > 0.0 else [-math.inf] * n)
-    if (a, k1) != (1.0, 3.0):
-        pu, pl = window_thresholds(n, pfa_upper, pfa_lower)
-        up = [max(x, y) for x, y in zip(up, pu)]
-        lo = [min(x, y) for x, y in zip(lo, pl)]
+    pu, pl = window_thresholds(n, pfa_upper, pfa_lower)
+    up = [max(x, y) for x, y in zip(up, pu)]
+    lo = [min(x, y) for x, y in zip(lo, pl)]
     return up, lo
 
 
@@ -207,16 +238,17 @@ class NisCalibration:
         c1 = (self.s12 - m * (self.s1 - self.first) - m * (self.s1 - self.last) + (n - 1) * m * m) / (n - 1)
         return m, v, max(-0.99, min(0.99, c1 / v))
 
-    def scale(self) -> tuple[float, float]:
-        """(a, k1) of W_c ~ a chi2(k1 c) from the moments, clamped (module docstring):
-        k1 at most :data:`MAX_DOF_PER_SAMPLE`, the mean a k1 = m kept."""
+    def scale(self) -> tuple[float, float, float]:
+        """(a, k1, r) of the per-sample model NIS ~ a chi2(k1) with lag-1 correlation r, from
+        the moments, clamped (module docstring): k1 at most :data:`MAX_DOF_PER_SAMPLE` (the
+        mean a k1 = m kept), r in [0, r_max]."""
         m, v, r = self.moments()
         m = min(max(m, 3.0 / MAX_SCALE), 3.0 * MAX_SCALE)
-        f = min(max((1.0 + r) / (1.0 - r), 1.0), MAX_CORRELATION_FACTOR)
-        k1 = 2.0 * m * m / (max(v, 1e-3 * m * m) * f)
+        r = min(max(r, 0.0), _R_MAX)
+        k1 = 2.0 * m * m / max(v, 1e-3 * m * m)
         if k1 > MAX_DOF_PER_SAMPLE:
             k1 = MAX_DOF_PER_SAMPLE
-        return m / k1, k1
+        return m / k1, k1, r
 
     def get_state(self) -> dict:
         enc = (lambda v: v if math.isfinite(v) else repr(v))

@@ -200,9 +200,9 @@ class GyroFaultDetector:
                             if config.mode == "nis" and config.calibration_s else None)
         self.reset()
 
-    def _set_thresholds(self, a: float, k1: float) -> None:
+    def _set_thresholds(self, a: float, k1: float, r: float = 0.0) -> None:
         cfg = self.config
-        up, lo = window_thresholds(self._n, cfg.pfa_upper, cfg.pfa_lower, a, k1)
+        up, lo = window_thresholds(self._n, cfg.pfa_upper, cfg.pfa_lower, a, k1, r)
         self.upper_threshold, self.lower_threshold = up[-1], lo[-1]
         self.upper_mean = self.upper_threshold / self._n
         self.lower_mean = self.lower_threshold / self._n
@@ -343,4 +343,4 @@ class GyroFaultDetector:
                              f"{'none' if self.calibration is None else 'one'} (calibration_s)")
         if cal is not None:
             self.calibration.set_state(cal)
-            self._set_thresholds(*(self.calibration.scale() if self.calibration.done else (1.0, 3.0)))
+            self._set_thresholds(*(self.calibration.scale() if self.calibration.done else (1.0, 3.0, 0.0)))

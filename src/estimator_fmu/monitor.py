@@ -35,7 +35,7 @@ import math
 
 from scipy.special import chdtri
 
-from estimator_fmu.calibration import NisCalibration, effective_stuck_count, window_thresholds
+from estimator_fmu.calibration import NisCalibration, effective_stuck_count, sum_model, window_thresholds
 from estimator_fmu.config import SensorTestConfig
 
 #: Which test declared a fault: index = the ``fault_test_<sensor>`` FMU code.
@@ -276,12 +276,12 @@ class SensorMonitor:
 
     def sum_threshold(self, count: int) -> float:
         """Upper-tail threshold on a sum of ``count`` NIS samples (calibrated once the NIS
-        calibration has ended): a chi2(k1 count) quantile times a."""
+        calibration has ended): a chi2(k_c) quantile times a_c (calibration.sum_model)."""
         plain = float(chdtri(3 * count, self.config.pfa_upper))
         if self.calibration is None or not self.calibration.done:
             return plain
-        a, k1 = self.calibration.scale()
-        return max(plain, a * float(chdtri(k1 * count, self.config.pfa_upper)))   # (only relaxes)
+        ac, kc = sum_model(count, *self.calibration.scale())
+        return max(plain, ac * float(chdtri(kc, self.config.pfa_upper)))   # (only relaxes)
 
     @property
     def readmit_time_s(self) -> float:
@@ -328,4 +328,4 @@ class SensorMonitor:
             self.calibration.set_state(cal)
             self._up, self._lo = window_thresholds(self._n, self.config.pfa_upper, self.config.pfa_lower,
                                                    *(self.calibration.scale() if self.calibration.done
-                                                     else (1.0, 3.0)))
+                                                     else (1.0, 3.0, 0.0)))
