@@ -336,3 +336,53 @@ def test_a_correlated_calibration_leaves_a_one_sample_test_its_threshold():
         mon.step(t, [t, t, t], 1.5 * plain)
         t += 0.2
     assert mon.fault and mon.test_code == 1
+
+
+def test_noise_floor_lower_against_monte_carlo():
+    """The noise-only floor of calibration.noise_floor_lower: the lower quantile of a sum of c
+    NIS samples of white noise N(0, q I) against a correlated S, against simulated sums."""
+    from estimator_fmu.calibration import noise_floor_lower
+    rng = np.random.default_rng(21)
+    M = rng.standard_normal((3, 3))
+    S = M @ M.T + 0.5 * np.eye(3)
+    q, c, pfa = 0.3, 20, 1e-3
+    Si = np.linalg.inv(S)
+    nu = rng.standard_normal((200_000, c, 3)) * math.sqrt(q)
+    sums = np.einsum("nci,ij,ncj->n", nu, Si, nu)
+    emp = np.quantile(sums, pfa)
+    floor = noise_floor_lower(S.tolist(), q, c, pfa)
+    assert floor == pytest.approx(emp, rel=0.05)
+    assert math.isnan(noise_floor_lower([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]], q, c, pfa))
+
+
+def _feed_noise(det, rng, t0, t1, S, noise_scale, dt=0.01):
+    """Gyro detector fed nu = noise_scale * N(0, I) against the innovation covariance S; returns
+    the declaration time or None."""
+    for k in range(int(round((t1 - t0) / dt))):
+        t = t0 + k * dt
+        nu = list(noise_scale * rng.standard_normal(3))
+        if det.step(t, list(rng.standard_normal(3)), nu, S, None):
+            return det.detection_time_s
+    return None
+
+
+def test_calibrated_lower_test_keeps_the_noise_floor():
+    """A gyro whose prediction error vanishes after the calibration (the model predicting a
+    smooth phase well while S keeps its process noise: NIS falls from ~2 to the noise's 1) is
+    not declared by the lower test, which a calibration at the NIS level of 2 alone declared;
+    an output with a tenth of the noise's spread still is."""
+    S = [[3.0, 0.0, 0.0], [0.0, 3.0, 0.0], [0.0, 0.0, 3.0]]        # noise variance 1: S = 3 R
+    cfg = dict(pfa_lower=1e-8, arming_delay_s=5.0, calibration_s=10.0, noise_std=1.0, lsb=0.0)
+    for floor, expect in ((True, None), (False, "nis_lower")):
+        rng = np.random.default_rng(22)
+        det = GyroFaultDetector(DetectorConfig(**cfg))
+        if not floor:
+            det._floor_var = 0.0                                   # the calibrated test alone
+        assert _feed_noise(det, rng, 0.0, 15.0, S, math.sqrt(2.0)) is None      # NIS ~ (2/3) chi2(3)
+        t = _feed_noise(det, rng, 15.0, 60.0, S, 1.0)                          # NIS ~ (1/3) chi2(3)
+        assert (t is None) == (expect is None) and (expect is None or det.reason == expect)
+    rng = np.random.default_rng(23)
+    det = GyroFaultDetector(DetectorConfig(**cfg))
+    _feed_noise(det, rng, 0.0, 15.0, S, math.sqrt(2.0))
+    t = _feed_noise(det, rng, 15.0, 30.0, S, 0.1)
+    assert t is not None and 15.0 <= t < 16.0 and det.reason == "nis_lower"

@@ -123,6 +123,34 @@ def window_thresholds(n: int, pfa_upper: float, pfa_lower: float, a: float = 1.0
     return up, lo
 
 
+def noise_floor_lower(S, noise_var: float, c: int, pfa_lower: float) -> float:
+    """Lower ``pfa_lower`` quantile of the sum of c NIS samples of the sensor's noise alone
+    against the innovation covariance ``S`` (3x3 nested sequence), noise variance ``noise_var``
+    per axis [the sensor's unit squared]: the least a healthy sensor gives.
+
+    The innovation nu = z - h(X_bar) holds the reading's noise and the prediction error, which
+    depends on earlier readings only: Var(nu) >= noise_var I, and the NIS of the noise alone is
+    sum_i l_i chi2(1), l_i = noise_var eig(S^-1), white from sample to sample.  Moment-matched
+    (a chi2(k) per sample, a = noise_var tr(S^-2) / tr(S^-1), k = tr(S^-1)^2 / tr(S^-2)), c
+    samples give a chi2(k c).  A calibrated lower test (:func:`window_thresholds`) is set at the
+    NIS level of the calibration interval, which holds the prediction error of its flight phase;
+    where the model predicts better (smoother flight, while the filter's S keeps its process
+    noise) a healthy sensor's NIS falls towards this floor, so the lower test fails only below
+    both.  NaN if S is not positive definite."""
+    a, b, cc = float(S[0][0]), float(S[0][1]), float(S[0][2])
+    d, e, f = float(S[1][1]), float(S[1][2]), float(S[2][2])
+    # adjugate of the symmetric S; S^-1 = adj / det
+    A, B, C = d * f - e * e, cc * e - b * f, b * e - cc * d
+    D, E, F = a * f - cc * cc, b * cc - a * e, a * d - b * b
+    det = a * A + b * B + cc * C
+    if not (det > 0.0 and a > 0.0 and A > 0.0):
+        return _NAN
+    t1 = (A + D + F) / det
+    t2 = (A * A + D * D + F * F + 2.0 * (B * B + C * C + E * E)) / (det * det)
+    k = t1 * t1 / t2
+    return noise_var * t2 / t1 * float(2.0 * gammaincinv(0.5 * k * c, pfa_lower))
+
+
 #: Noise-to-LSB ratio above which :func:`run_probability` takes the closed form of the sum
 #: (the codes then sample the normal density finely: sum_j P_j^n = (s sqrt(2 pi))^(1-n) / sqrt(n),
 #: whatever the offset; at s = 60 it is above the sum by 1e-5 relative for n = 2 and 2e-4 for

@@ -82,7 +82,7 @@ from __future__ import annotations
 
 import math
 
-from estimator_fmu.calibration import NisCalibration, effective_stuck_count, window_thresholds
+from estimator_fmu.calibration import NisCalibration, effective_stuck_count, noise_floor_lower, window_thresholds
 from estimator_fmu.config import DetectorConfig
 
 _NAN = float("nan")
@@ -198,6 +198,10 @@ class GyroFaultDetector:
         # it is kept through reset() (a re-admitted gyro is the same sensor on the same filter)
         self.calibration = (NisCalibration(config.arming_delay_s, config.calibration_s)
                             if config.mode == "nis" and config.calibration_s else None)
+        # a calibrated lower test fails only below the gyro noise's own floor too
+        # (calibration.noise_floor_lower): white noise and quantization [(rad/s)^2]
+        self._floor_var = ((config.noise_std or 0.0) ** 2 + (config.lsb or 0.0) ** 2 / 12.0
+                           if self.calibration is not None and config.pfa_lower > 0.0 else 0.0)
         self.reset()
 
     def _set_thresholds(self, a: float, k1: float, r: float = 0.0) -> None:
@@ -285,7 +289,10 @@ class GyroFaultDetector:
                         # window sum ~ chi2(3N) under a healthy gyro
                         if wsum > self.upper_threshold:
                             reasons.append("nis_upper")
-                        elif wsum < self.lower_threshold:
+                        elif wsum < self.lower_threshold and not (
+                                self._floor_var > 0.0 and wsum >= noise_floor_lower(
+                                    S_gyro, self._floor_var, self._n, self.config.pfa_lower)):
+                            # (a calibrated test: and below the noise's own floor, calibration.py)
                             reasons.append("nis_lower")
                 else:
                     # S_g not positive definite (or a NaN in it): a test that cannot be
