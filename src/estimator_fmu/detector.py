@@ -51,7 +51,10 @@ every process that loads the FMU):
 * lower tail (P = pfa_lower), "variance collapse": a dead gyro outputs exact
   zeros with no noise, so with a large gyro noise (R2 = 0.05) the innovation
   shrinks to -h_gyro(X_bar) (|omega| ~ 0.17 rad/s on the helix), NIS collapses
-  far below its mean 3.  Requires R2 to be the true noise variance;
+  far below its mean 3.  Requires R2 to be the true noise variance; with a calibrated
+  test (real sensors, estimator_fmu.calibration) the NIS must also fall below the
+  noise's own floor (:func:`~estimator_fmu.calibration.noise_floor_lower`), the
+  least a healthy gyro gives against the current S;
 
 plus a stuck-output check: a dead sensor repeats bit-identical values, so
 ``stuck_count`` consecutive identical readings on any axis fail the test (readings at
