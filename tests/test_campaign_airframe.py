@@ -14,6 +14,7 @@ from cosim.studies.campaign.params import AIRFRAME_OVERRIDES, make_params, param
 from cosim.studies.campaign.runner import execute, verify_fmu
 from cosim.studies.campaign.spec import SpecError, parse_spec
 from cosim.studies.campaign.store import load_columns
+from estimator_fmu.config import FilterTuning
 from plant_fmu.airframe import NO_AIRFRAME, RECOMMENDED, Airframe
 
 AF_KEYS = ("airframe",) + AIRFRAME_OVERRIDES
@@ -24,7 +25,8 @@ SHORT = {"duration_s": 5.0, "fault_time_s": 4.0, "wind_x_m_s": 1.0}
 LATE_KEYS = AF_KEYS + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "keep_last_attitude",
                        "estimator_airframe", "wind_states", "gyro_scale_states", "smc_attitude_k_over_sigma_1_s",
                        "Q_gyro_bias", "Q_mag_bias", "Q_dist_torque",
-                       "Q_dist_force", "Q_drag", "Q_wind", "Q_gyro_scale", "bias_learning_start_s", "ft_window_gps_pos")
+                       "Q_dist_force", "Q_drag", "Q_wind", "Q_gyro_scale", "bias_learning_start_s", "ft_window_gps_pos",
+                       "P0_gyro_scale", "P0_wind")
 
 
 def _old_style(d: dict) -> dict:
@@ -192,6 +194,27 @@ def test_gps_position_window_key():
     from cosim.studies.campaign.params import check_value
     with pytest.raises(SpecError, match="ft_window_gps_pos = -1, must be an integer >= 0"):
         check_value("ft_window_gps_pos", -1, "spec [fixed]")
+
+
+def test_initial_variance_keys_of_the_scale_factor_and_wind_states():
+    """P0_gyro_scale and P0_wind reach the filters on both paths (the core tuning and FTCEKF.fmu's
+    parameters), are refused at <= 0, and are left out of the hash of older runs when unset."""
+    d = {"noise": "realistic", "airframe": "recommended", "estimator_airframe": "nominal", "gyro_bias_states": True,
+         "gyro_scale_states": True, "wind_states": True}
+    p = make_params(dict(d, P0_gyro_scale=3e-4, P0_wind=1.0))
+    tun = p.tuning()
+    assert (tun.P0_gyro_scale, tun.P0_wind) == (3e-4, 1.0)
+    est = p.scenario().parameters["FTCEKF"]
+    assert (est["P0_gyro_scale"], est["P0_wind"]) == (3e-4, 1.0)
+    default = make_params(d)
+    assert default.tuning().P0_gyro_scale == FilterTuning().P0_gyro_scale
+    assert default.scenario().parameters["FTCEKF"]["P0_gyro_scale"] == FilterTuning().P0_gyro_scale
+    assert params_hash(default) == params_hash(make_params(dict(d, P0_gyro_scale=None)))
+    assert params_hash(default) != params_hash(p)
+    from cosim.studies.campaign.params import check_value
+    for name in ("P0_gyro_scale", "P0_wind"):
+        with pytest.raises(SpecError, match=f"{name} = 0.0, must be > 0"):
+            check_value(name, 0.0, "spec [fixed]")
 
 
 #: draw 244 of campaign 69 (hover), cut at 150 s: the realistic receiver's vertical Gauss-Markov

@@ -19,7 +19,7 @@ import numpy as np
 
 from controller_fmu.gains import TABLE2, SMCGains
 from controller_fmu.reference import HelixReference, HoverReference, RefSample, TABLE3_HELIX
-from estimator_fmu.config import (AUGMENTED_Q, DETECTOR_MODES, GYRO_MODELS, PAPER_W_SOURCES, Q_PRESETS, R_NAMES, R_PRESETS,
+from estimator_fmu.config import (AUGMENTED_P0, AUGMENTED_Q, DETECTOR_MODES, GYRO_MODELS, PAPER_W_SOURCES, Q_PRESETS, R_NAMES, R_PRESETS,
                                   SCENARIOS, DetectorConfig, FaultToleranceConfig, FilterTuning, SensorTestConfig,
                                   resolve_r)
 from plant_fmu.airframe import NO_AIRFRAME, RECOMMENDED, Airframe
@@ -231,6 +231,9 @@ class RunParams:
     Q_wind: Optional[float] = None
     Q_gyro_scale: Optional[float] = None
     bias_learning_start_s: Optional[float] = None
+    #: initial variances of the scale-factor [1] and wind [(m/s)^2] states (None: FilterTuning's)
+    P0_gyro_scale: Optional[float] = None
+    P0_wind: Optional[float] = None
     #: the true plant's airframe effects (docs/airframe.md): "off" (the paper's plant) or
     #: "recommended" (plant_fmu.airframe.RECOMMENDED); the four coefficients below override the
     #: preset's value when >= 0 (-1 = the preset's; 0 = that effect off)
@@ -482,7 +485,7 @@ class RunParams:
                        disturbance_states=tun.disturbance_states, drag_state=tun.drag_state,
                        wind_states=tun.wind_states, gyro_scale_states=tun.gyro_scale_states,
                        bias_learning_start_s=tun.bias_learning_start_s,
-                       **{n: getattr(tun, n) for n in AUGMENTED_Q})
+                       **{n: getattr(tun, n) for n in AUGMENTED_Q + AUGMENTED_P0})
         faults = self.fault_configs()
         if not faults:
             faults = (FaultConfig(sensor="none", mode="none"),)
@@ -500,7 +503,7 @@ class RunParams:
 
 #: RunParams fields whose None means FilterTuning's default
 _AUG_OPTIONAL = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "Q_wind",
-                 "Q_gyro_scale", "bias_learning_start_s")
+                 "Q_gyro_scale", "bias_learning_start_s", "P0_gyro_scale", "P0_wind")
 PARAM_FIELDS = {f.name: f for f in fields(RunParams)}
 _DEFAULTS = RunParams()
 _CHOICES: dict[str, tuple] = {
@@ -512,7 +515,7 @@ _CHOICES: dict[str, tuple] = {
     "airframe": AIRFRAME_PRESETS, "estimator_airframe": ("off", "nominal"),
 }
 _POSITIVE = {"smc_attitude_k_over_sigma_1_s", "duration_s", "step_size_s", "mass_factor", "inertia_factor", "gust_tau_s",
-             "Q1", "Q2", "Q3", "Q4", "R1", "R2", "R3", "R4", "mu", "rho"}
+             "Q1", "Q2", "Q3", "Q4", "R1", "R2", "R3", "R4", "mu", "rho", "P0_gyro_scale", "P0_wind"}
 _NONNEG = {"Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "Q_wind", "Q_gyro_scale",
            "bias_learning_start_s",
            "stop_after_fault_s", "gps_rate_hz", "fault_time_s", "fault2_time_s", "drag_factor", "gust_sigma_m_s",
