@@ -324,6 +324,16 @@ class FilterTuning:
         vehicle moves.  The wind, through the drag, trades against the tilt: learning from
         t = 0 it took -3 m/s on a windless figure-8, and the gyro scale factors 3-6 % of error
         with it through the translational lift (campaign 69's gyro false alarm).
+    Q2_cekf2 : float
+        [(rad/s)^2] per step: CEKF2's process noise on the angle rates from ``Q2_cekf2_from_s``
+        on (0, the default: Q2 throughout, the paper's).  CEKF2 has no gyro: the rates are
+        the model's, and the rotation about the Earth's field, which the magnetometer cannot
+        see, rests on them and on the GPS's slow view of the tilt.  Q2 lets the rates random-walk
+        into that rotation; a smaller Q2_cekf2 keeps CEKF2 on the model (docs/campaigns.md,
+        campaign 76: Q2 / 100 halves its roll and yaw error after a gyro failure).
+    Q2_cekf2_from_s : float
+        [s] CEKF2 flies Q2 until this time, while it converges from X0 (60 deg of yaw, which a
+        small rate noise would take far longer to bring in), then Q2_cekf2.
     """
 
     Q1: float = Q_PRESETS["not_optimized"][0]
@@ -363,11 +373,14 @@ class FilterTuning:
     process_tau_motor_s: float = 0.0
     process_rotor_k_eta: float = 5.57e-6
     bias_learning_start_s: float = 5.0
+    Q2_cekf2: float = 0.0
+    Q2_cekf2_from_s: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("Q1", "Q2", "Q3", "Q4") + AUGMENTED_Q:
             object.__setattr__(self, name, _nonneg(name, getattr(self, name)))
-        object.__setattr__(self, "bias_learning_start_s", _nonneg("bias_learning_start_s", self.bias_learning_start_s))
+        for name in ("bias_learning_start_s", "Q2_cekf2", "Q2_cekf2_from_s"):
+            object.__setattr__(self, name, _nonneg(name, getattr(self, name)))
         for name in ("R1", "R2", "R3", "R4", "P0") + AUGMENTED_P0:
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
         for name in ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states",
@@ -431,6 +444,14 @@ class FilterTuning:
         """The augmented blocks' ``prefix`` value, once per state of the block."""
         from estimator_fmu.states import BLOCK_SIZES
         return [getattr(self, prefix + b) for b in self.layout().blocks() for _ in range(BLOCK_SIZES[b])]
+
+    def q_diag_cekf2(self) -> np.ndarray:
+        """CEKF2's Q diagonal from ``Q2_cekf2_from_s`` on: :meth:`q_diag` with Q2_cekf2 on the
+        angle rates (when > 0)."""
+        q = self.q_diag()
+        if self.Q2_cekf2 > 0.0:
+            q[3:6] = self.Q2_cekf2
+        return q
 
     def q_diag(self) -> np.ndarray:
         """Diagonal of Q (eq. (37)), shape (n,), blocks [Q1, Q2, Q3, Q4] x 3, then the

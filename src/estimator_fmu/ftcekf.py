@@ -168,6 +168,15 @@ class FTCEKF:
             self._hold_until_s = tuning.bias_learning_start_s
             self._hold_mask = hold
             self._set_hold(True)
+        # CEKF2's rate process noise Q2_cekf2 from Q2_cekf2_from_s (FilterTuning)
+        self._q2_from_s: float | None = None
+        self._q2_switched = False
+        if self.cekf2 is not None and tuning.Q2_cekf2 > 0.0:
+            if tuning.Q2_cekf2_from_s > 0.0:
+                self._q2_from_s = tuning.Q2_cekf2_from_s
+            else:
+                self._q2_switched = True
+                self.cekf2.set_process_noise(tuning.q_diag_cekf2())
         self._init_fault_tolerance(fault_tolerance, detector, r, m_e)
 
     # ------------------------------------------------------------------ fault tolerance (set-up)
@@ -448,6 +457,13 @@ class FTCEKF:
         if self._hold_until_s is not None and t_k >= self._hold_until_s:
             self._hold_until_s = None           # the bias states learn from now on
             self._set_hold(False)
+        if self._q2_from_s is not None and t_k >= self._q2_from_s:
+            self._q2_from_s = None              # CEKF2 has come in from X0: its own rate noise
+            self._q2_switched = True
+            if self._ft:
+                self._set_process_noise()
+            else:
+                self.cekf2.set_process_noise(self.tuning.q_diag_cekf2())
 
         z, valid = self._z, self._valid
         self.skipped = screen_measurements(z_mag, z_gyro, z_gps_pos, z_gps_vel, gps_new, z, valid)
@@ -626,14 +642,16 @@ class FTCEKF:
     def _set_process_noise(self) -> None:
         """Q of both filters: the tuning's, plus dead-reckoning noise while GPS is excluded."""
         ft = self.fault_tolerance
-        q = self.tuning.q_diag()
-        if "gps_pos" in self.excluded:
-            q[6:9] += ft.dr_q3
-            if "gps_vel" in self.excluded:
-                q[9:12] += ft.dr_q4
-        for f in (self.cekf1, self.cekf2):
-            if f is not None:
-                f.set_process_noise(q)
+        q1 = self.tuning.q_diag()
+        q2 = self.tuning.q_diag_cekf2() if self._q2_switched else q1.copy()
+        for f, q in ((self.cekf1, q1), (self.cekf2, q2)):
+            if f is None:
+                continue
+            if "gps_pos" in self.excluded:
+                q[6:9] += ft.dr_q3
+                if "gps_vel" in self.excluded:
+                    q[9:12] += ft.dr_q4
+            f.set_process_noise(q)
 
     def _reconfigure(self, excluded: frozenset, k_target: int) -> None:
         """Exclude ``excluded``: roll both filters back to their stored state at or before
@@ -785,6 +803,8 @@ class FTCEKF:
             "skipped": list(self.skipped),
             "ft": self._ft_state(),
             "hold_until_s": self._hold_until_s,
+            "q2_from_s": self._q2_from_s,
+            "q2_switched": self._q2_switched,
         }
 
     def _ft_state(self) -> dict:
@@ -871,6 +891,14 @@ class FTCEKF:
             self._hold_until_s = None if hold is None else float(hold)
             if self._hold_mask is not None:
                 self._set_hold(hold is not None)
+            q2_from = state.get("q2_from_s")
+            switched = bool(state.get("q2_switched", False))
+            if (q2_from is not None or switched) and not (self.cekf2 is not None and self.tuning.Q2_cekf2 > 0.0):
+                raise ValueError("estimator state: CEKF2's own rate noise (Q2_cekf2), which this estimator has not")
+            self._q2_from_s = None if q2_from is None else float(q2_from)
+            self._q2_switched = switched
+            if self.cekf2 is not None and not self._ft:
+                self.cekf2.set_process_noise(self.tuning.q_diag_cekf2() if switched else self.tuning.q_diag())
         except (KeyError, TypeError) as exc:
             raise ValueError(f"malformed estimator state: {exc!r}") from exc
         self.active_mode = mode

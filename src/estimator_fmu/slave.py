@@ -215,6 +215,12 @@ class FTCEKF(ProjectSlave):
                   description="the bias, scale-factor and wind states (gyro_bias_states, mag_bias_states, "
                               "gyro_scale_states, wind_states) take no correction before this time [s]: the "
                               "attitude converges from X0 first")
+        self.real("Q2_cekf2", "parameter", unit="rad2/s2", min=0.0, start=_TUNING.Q2_cekf2,
+                  description="CEKF2's process noise variance per step on the angle rates from Q2_cekf2_from_s "
+                              "on (0: Q2 throughout, the paper's); CEKF2 has no gyro, and a smaller value keeps "
+                              "its rates, and the heading about the Earth's field, on the model")
+        self.real("Q2_cekf2_from_s", "parameter", unit="s", min=0.0, start=_TUNING.Q2_cekf2_from_s,
+                  description="CEKF2 flies Q2 until this time [s], while it converges from X0, then Q2_cekf2")
         for name in PROCESS_AIRFRAME:
             base = name[len("process_"):]
             self.real(name, "parameter", unit=AIRFRAME_UNITS[base], min=0.0, start=getattr(_TUNING, name),
@@ -382,7 +388,8 @@ class FTCEKF(ProjectSlave):
                                    gyro_bias_states=bool(self.gyro_bias_states),
                                    mag_bias_states=bool(self.mag_bias_states),
                                    gyro_scale_states=bool(self.gyro_scale_states))
-            aug = {"bias_learning_start_s": float(self.bias_learning_start_s)}
+            aug = {"bias_learning_start_s": float(self.bias_learning_start_s), "Q2_cekf2": float(self.Q2_cekf2),
+                   "Q2_cekf2_from_s": float(self.Q2_cekf2_from_s)}
             aug.update({n: float(getattr(self, n)) for n in PROCESS_AIRFRAME})
             for switch, _words, blocks in _AUG_PARAMS:
                 aug[switch] = bool(getattr(self, switch))

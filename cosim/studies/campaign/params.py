@@ -234,6 +234,10 @@ class RunParams:
     #: initial variances of the scale-factor [1] and wind [(m/s)^2] states (None: FilterTuning's)
     P0_gyro_scale: Optional[float] = None
     P0_wind: Optional[float] = None
+    #: CEKF2's rate process noise [(rad/s)^2 per step] from Q2_cekf2_from_s [s] on (None: FilterTuning's,
+    #: 0 = Q2 throughout)
+    Q2_cekf2: Optional[float] = None
+    Q2_cekf2_from_s: Optional[float] = None
     #: the true plant's airframe effects (docs/airframe.md): "off" (the paper's plant) or
     #: "recommended" (plant_fmu.airframe.RECOMMENDED); the four coefficients below override the
     #: preset's value when >= 0 (-1 = the preset's; 0 = that effect off)
@@ -486,6 +490,8 @@ class RunParams:
                        wind_states=tun.wind_states, gyro_scale_states=tun.gyro_scale_states,
                        bias_learning_start_s=tun.bias_learning_start_s,
                        **{n: getattr(tun, n) for n in AUGMENTED_Q + AUGMENTED_P0})
+        if tun.Q2_cekf2 > 0.0:
+            est.update(Q2_cekf2=tun.Q2_cekf2, Q2_cekf2_from_s=tun.Q2_cekf2_from_s)
         faults = self.fault_configs()
         if not faults:
             faults = (FaultConfig(sensor="none", mode="none"),)
@@ -503,7 +509,8 @@ class RunParams:
 
 #: RunParams fields whose None means FilterTuning's default
 _AUG_OPTIONAL = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "Q_wind",
-                 "Q_gyro_scale", "bias_learning_start_s", "P0_gyro_scale", "P0_wind")
+                 "Q_gyro_scale", "bias_learning_start_s", "P0_gyro_scale", "P0_wind", "Q2_cekf2",
+                 "Q2_cekf2_from_s")
 PARAM_FIELDS = {f.name: f for f in fields(RunParams)}
 _DEFAULTS = RunParams()
 _CHOICES: dict[str, tuple] = {
@@ -517,7 +524,7 @@ _CHOICES: dict[str, tuple] = {
 _POSITIVE = {"smc_attitude_k_over_sigma_1_s", "duration_s", "step_size_s", "mass_factor", "inertia_factor", "gust_tau_s",
              "Q1", "Q2", "Q3", "Q4", "R1", "R2", "R3", "R4", "mu", "rho", "P0_gyro_scale", "P0_wind"}
 _NONNEG = {"Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "Q_wind", "Q_gyro_scale",
-           "bias_learning_start_s",
+           "bias_learning_start_s", "Q2_cekf2", "Q2_cekf2_from_s",
            "stop_after_fault_s", "gps_rate_hz", "fault_time_s", "fault2_time_s", "drag_factor", "gust_sigma_m_s",
            "arming_delay_s", "helix_radius_m", "line_speed_m_s", "pfa_lower", "ft_pfa_lower"}
 
