@@ -97,8 +97,12 @@ def sum_model(c: int, a: float = 1.0, k1: float = 3.0, r: float = 0.0) -> tuple[
     return a * h, k1 * c / h
 
 
-def window_thresholds(n: int, pfa_upper: float, pfa_lower: float, a: float = 1.0,
-                      k1: float = 3.0, r: float = 0.0) -> tuple[list[float], list[float]]:
+#: (a, k1, r) of a consistent filter's NIS: chi2(3) per sample, uncorrelated (no calibration)
+PLAIN_MODEL: tuple[float, float, float] = (1.0, 3.0, 0.0)
+
+
+def window_thresholds(n: int, pfa_upper: float, pfa_lower: float, a: float = PLAIN_MODEL[0],
+                      k1: float = PLAIN_MODEL[1], r: float = PLAIN_MODEL[2]) -> tuple[list[float], list[float]]:
     """Thresholds on the window sum of c = 1..n NIS samples, W_c ~ a_c chi2(k_c)
     (:func:`sum_model` of the per-sample model (a, k1, r)): (upper, lower) lists of n values;
     the lower ones are -inf when pfa_lower = 0.
@@ -108,7 +112,7 @@ def window_thresholds(n: int, pfa_upper: float, pfa_lower: float, a: float = 1.0
     the smaller.  A sensor quieter than its R (a bias counted as noise and absorbed by
     the state) keeps the plain upper test, so an error the size of its R is not a
     fault; one noisier than its R keeps the plain lower test."""
-    if (a, k1, r) == (1.0, 3.0, 0.0):
+    if (a, k1, r) == PLAIN_MODEL:
         up = [float(chdtri(3.0 * c, pfa_upper)) for c in range(1, n + 1)]
         lo = ([float(2.0 * gammaincinv(1.5 * c, pfa_lower)) for c in range(1, n + 1)]
               if pfa_lower > 0.0 else [-math.inf] * n)
@@ -277,6 +281,10 @@ class NisCalibration:
         if k1 > MAX_DOF_PER_SAMPLE:
             k1 = MAX_DOF_PER_SAMPLE
         return m / k1, k1, r
+
+    def model(self) -> tuple[float, float, float]:
+        """:meth:`scale` once :attr:`done`, else :data:`PLAIN_MODEL` (the thresholds' model)."""
+        return self.scale() if self.done else PLAIN_MODEL
 
     def get_state(self) -> dict:
         enc = (lambda v: v if math.isfinite(v) else repr(v))

@@ -85,7 +85,8 @@ from __future__ import annotations
 
 import math
 
-from estimator_fmu.calibration import NisCalibration, effective_stuck_count, noise_floor_lower, window_thresholds
+from estimator_fmu.calibration import (PLAIN_MODEL, NisCalibration, effective_stuck_count, noise_floor_lower,
+                                       window_thresholds)
 from estimator_fmu.config import DetectorConfig
 
 _NAN = float("nan")
@@ -189,7 +190,7 @@ class GyroFaultDetector:
         # thresholds on the window sum of NIS ~ chi2(3N), computed once (and again at the end
         # of the NIS calibration, estimator_fmu.calibration):
         # upper: chi2.isf(pfa_upper, 3N); lower: chi2.ppf(pfa_lower, 3N) = 2 P^-1(3N/2, pfa_lower)
-        self._set_thresholds(1.0, 3.0)
+        self._set_thresholds(*PLAIN_MODEL)
         # the stuck run length, raised for a quantized gyro (config.lsb > 0); 0 = off
         self.stuck_count = effective_stuck_count(config)
         self._stuck = self.stuck_count
@@ -353,4 +354,4 @@ class GyroFaultDetector:
                              f"{'none' if self.calibration is None else 'one'} (calibration_s)")
         if cal is not None:
             self.calibration.set_state(cal)
-            self._set_thresholds(*(self.calibration.scale() if self.calibration.done else (1.0, 3.0, 0.0)))
+            self._set_thresholds(*self.calibration.model())

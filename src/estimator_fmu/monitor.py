@@ -327,5 +327,4 @@ class SensorMonitor:
         if cal is not None:
             self.calibration.set_state(cal)
             self._up, self._lo = window_thresholds(self._n, self.config.pfa_upper, self.config.pfa_lower,
-                                                   *(self.calibration.scale() if self.calibration.done
-                                                     else (1.0, 3.0, 0.0)))
+                                                   *self.calibration.model())
