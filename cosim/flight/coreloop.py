@@ -85,7 +85,7 @@ def scenario_loop_config(scn, stop_time_s: Optional[float] = None) -> LoopConfig
 
     Supports the scenario fields the core loop has (Gauss-Seidel only) and the
     parameter overrides ``[parameters.SMC]`` (gains, boundary layers, switching)
-    and ``[parameters.FTCEKF]`` (q_preset, Q1..Q4, R1..R4, P0) that tuned files
+    and ``[parameters.FTCEKF]`` (q_preset, Q1..Q4, R1..R4, P0, Q2_cekf2, Q2_cekf2_from_s) that tuned files
     use, read the way the FMUs read them; anything else raises ValueError.
     """
     if scn.algorithm != "gauss-seidel":
@@ -101,7 +101,7 @@ def scenario_loop_config(scn, stop_time_s: Optional[float] = None) -> LoopConfig
         raise ValueError(f"scenario {scn.name!r}: SMC overrides {sorted(bad)} not supported by the core loop")
     gains = replace(TABLE2, **{k: (str(v) if k == "switching" else float(v)) for k, v in smc.items()})
     q_names = ("Q1", "Q2", "Q3", "Q4")
-    bad = set(ftc) - {"q_preset", *q_names, "r_preset", "noise_profile", *R_NAMES, "P0"}
+    bad = set(ftc) - {"q_preset", *q_names, "r_preset", "noise_profile", *R_NAMES, "P0", "Q2_cekf2", "Q2_cekf2_from_s"}
     if bad:
         raise ValueError(f"scenario {scn.name!r}: FTCEKF overrides {sorted(bad)} not supported by the core loop")
     preset = ftc.pop("q_preset", scn.q_preset)

@@ -250,6 +250,15 @@ BUILTIN: dict[str, Scenario] = {
         estimator_mode="ftcekf", q_preset="not_optimized",
         parameters={"Sensors": {"noise_profile": "custom", "sigma_gyro_rad_s": 0.03},
                     "FTCEKF": {"R2": 9e-4}}),
+    # CEKF2 has no gyro: its rates are the model's, and Table 5's Q2 lets them random-walk into
+    # the rotation about the Earth's field that the magnetometer cannot see.  Its own, smaller
+    # rate noise from 3 s on (Q2 / 100) keeps it on the model (docs/campaigns.md, 74-76).
+    "cekf2-rate-s2": Scenario(
+        name="cekf2-rate-s2",
+        description="Scenario 2 with CEKF2's own rate process noise Q2_cekf2 = Q2 / 100 = 6.72e-9 (rad/s)^2 "
+                    "per step from 3 s on",
+        estimator_mode="ftcekf", q_preset="not_optimized",
+        parameters={"FTCEKF": {"Q2_cekf2": 6.72e-9}}),
     "nominal": Scenario(
         name="nominal", description="FTCEKF, helix, no fault",
         fault=FaultConfig(sensor="none", mode="none")),

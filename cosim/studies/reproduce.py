@@ -20,7 +20,8 @@ from cosim.studies.plotting import pyplot, save as save_figure
 from cosim.flight.results import WINDOWS, Table, read_csv, summarize, wrap, write_json
 
 #: The paper's scenarios, in the order they are run and reported.
-SCENARIOS = ("paper-s1", "paper-s2", "paper-s2-opt", "paper-s1-opt", "gyro-trust-s1", "gyro-trust-s2")
+SCENARIOS = ("paper-s1", "paper-s2", "paper-s2-opt", "paper-s1-opt", "gyro-trust-s1", "gyro-trust-s2",
+             "cekf2-rate-s2")
 
 #: Table 5 of the paper [deg]: (roll, pitch, yaw, magnitude)
 PAPER_TABLE5 = {
@@ -39,6 +40,7 @@ LABELS = {
     "paper-s1-opt": "Scenario 1 (CEKF1 only), Q optimized (not in the paper)",
     "gyro-trust-s1": "Scenario 1, gyro-trusting filter (gyro 0.03 rad/s, R2 = 9e-4; not in the paper)",
     "gyro-trust-s2": "Scenario 2, gyro-trusting filter (gyro 0.03 rad/s, R2 = 9e-4; not in the paper)",
+    "cekf2-rate-s2": "Scenario 2 (FTCEKF), Q not optimized, CEKF2's rate noise Q2 / 100 from 3 s (not in the paper)",
 }
 FIGURES = {
     "fig05_roll_cekf1.png": "Fig. 5: roll, true vs estimated, CEKF1 only",
@@ -829,6 +831,19 @@ def differences(nums: dict, runs: dict, labels: dict | None = None) -> list[str]
                 + (f"{s2['detection_delay_s']:.2f} s after the failure" if s2.get("detection_delay_s") is not None
                    else "never (no detection)")
                 + f", compared with the paper's 0.42 s, so CEKF1's corrupted estimate is used for a shorter time.")
+            P.append("")
+    base, ours = nums.get("paper-s2"), nums.get("cekf2-rate-s2")
+    if base and ours:
+        rb, ro = base["rmse_deg"].get("]30,60]") or {}, ours["rmse_deg"].get("]30,60]") or {}
+        if rb.get("yaw") is not None and ro.get("yaw") is not None:
+            P.append(
+                f"**Beyond the paper: CEKF2's own rate noise, ]30,60] s.** CEKF2 has no gyro, so its rates are "
+                "the model's; Table 5's Q2 (6.72e-7 (rad/s)^2 per step) lets them random-walk into the rotation "
+                "about the Earth's field, which the magnetometer cannot see and the GPS sees only slowly. With "
+                "CEKF2's own Q2_cekf2 = Q2 / 100 from 3 s on (FTCEKF.fmu parameter; CEKF1 keeps Table 5's Q) "
+                f"the RMSE after the failure is {_f(ro.get('roll'))}/{_f(ro.get('pitch'))}/{_f(ro.get('yaw'))} deg "
+                f"against {_f(rb.get('roll'))}/{_f(rb.get('pitch'))}/{_f(rb.get('yaw'))} with Table 5's Q "
+                "(and the paper's 0.173/0.291/1.167); before it nothing changes, CEKF1 being the output.")
             P.append("")
     P.append(
         "**Detector.** The default detector is a two-sided chi-square test of the gyro innovation "
