@@ -329,8 +329,9 @@ class FilterTuning:
         on (0, the default: Q2 throughout, the paper's).  CEKF2 has no gyro: the rates are
         the model's, and the rotation about the Earth's field, which the magnetometer cannot
         see, rests on them and on the GPS's slow view of the tilt.  Q2 lets the rates random-walk
-        into that rotation; a smaller Q2_cekf2 keeps CEKF2 on the model (docs/campaigns.md,
-        campaign 76: Q2 / 100 halves its roll and yaw error after a gyro failure).
+        into that rotation; a smaller Q2_cekf2 keeps CEKF2 on the model (docs/campaigns.md:
+        Q2 / 100 nearly halves the roll and yaw after a gyro failure on helices and figure-8s,
+        campaign 75, and takes a third off them with model mismatch and wind, campaign 76).
     Q2_cekf2_from_s : float
         [s] CEKF2 flies Q2 until this time, while it converges from X0 (60 deg of yaw, which a
         small rate noise would take far longer to bring in), then Q2_cekf2.
