@@ -50,6 +50,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from estimator_fmu.config import Q_PRESETS
 from estimator_fmu.delay import JACOBI_LATENCY_STEPS
 
 if sys.version_info >= (3, 11):
@@ -258,7 +259,7 @@ BUILTIN: dict[str, Scenario] = {
         description="Scenario 2 with CEKF2's own rate process noise Q2_cekf2 = Q2 / 100 = 6.72e-9 (rad/s)^2 "
                     "per step from 3 s on",
         estimator_mode="ftcekf", q_preset="not_optimized",
-        parameters={"FTCEKF": {"Q2_cekf2": 6.72e-9}}),
+        parameters={"FTCEKF": {"Q2_cekf2": Q_PRESETS["not_optimized"][1] / 100.0}}),
     "nominal": Scenario(
         name="nominal", description="FTCEKF, helix, no fault",
         fault=FaultConfig(sensor="none", mode="none")),

@@ -843,7 +843,8 @@ def differences(nums: dict, runs: dict, labels: dict | None = None) -> list[str]
                 "CEKF2's own Q2_cekf2 = Q2 / 100 from 3 s on (FTCEKF.fmu parameter; CEKF1 keeps Table 5's Q) "
                 f"the RMSE after the failure is {_f(ro.get('roll'))}/{_f(ro.get('pitch'))}/{_f(ro.get('yaw'))} deg "
                 f"against {_f(rb.get('roll'))}/{_f(rb.get('pitch'))}/{_f(rb.get('yaw'))} with Table 5's Q "
-                "(and the paper's 0.173/0.291/1.167); before it nothing changes, CEKF1 being the output.")
+                "(and the paper's " + "/".join(f"{v:.3f}" for v in PAPER_TABLE5[("paper-s2", "]30,60]")][:3])
+                + "); before it nothing changes, CEKF1 being the output.")
             P.append("")
     P.append(
         "**Detector.** The default detector is a two-sided chi-square test of the gyro innovation "

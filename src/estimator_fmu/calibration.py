@@ -90,15 +90,15 @@ def ar1_sum_factor(c: int, r: float) -> float:
     return (1.0 + r) / (1.0 - r) - 2.0 * r * (1.0 - r ** c) / (c * (1.0 - r) ** 2)
 
 
-def sum_model(c: int, a: float = 1.0, k1: float = 3.0, r: float = 0.0) -> tuple[float, float]:
+#: (a, k1, r) of a consistent filter's NIS: chi2(3) per sample, uncorrelated (no calibration)
+PLAIN_MODEL: tuple[float, float, float] = (1.0, 3.0, 0.0)
+
+
+def sum_model(c: int, a: float = PLAIN_MODEL[0], k1: float = PLAIN_MODEL[1], r: float = PLAIN_MODEL[2]) -> tuple[float, float]:
     """(a_c, k_c) of the window sum of c samples, W_c ~ a_c chi2(k_c), for the per-sample
     model NIS ~ a chi2(k1) with lag-1 correlation r (module docstring)."""
     h = ar1_sum_factor(c, r)
     return a * h, k1 * c / h
-
-
-#: (a, k1, r) of a consistent filter's NIS: chi2(3) per sample, uncorrelated (no calibration)
-PLAIN_MODEL: tuple[float, float, float] = (1.0, 3.0, 0.0)
 
 
 def window_thresholds(n: int, pfa_upper: float, pfa_lower: float, a: float = PLAIN_MODEL[0],

@@ -168,14 +168,14 @@ class FTCEKF:
             self._hold_until_s = tuning.bias_learning_start_s
             self._hold_mask = hold
             self._set_hold(True)
-        # CEKF2's rate process noise Q2_cekf2 from Q2_cekf2_from_s (FilterTuning)
+        # CEKF2's rate process noise Q2_cekf2 from Q2_cekf2_from_s (FilterTuning): _q2_from_s is
+        # the switch still to come (None once CEKF2 flies its own Q, or without one)
+        self._q2_own = self.cekf2 is not None and tuning.Q2_cekf2 > 0.0
         self._q2_from_s: float | None = None
-        self._q2_switched = False
-        if self.cekf2 is not None and tuning.Q2_cekf2 > 0.0:
+        if self._q2_own:
             if tuning.Q2_cekf2_from_s > 0.0:
                 self._q2_from_s = tuning.Q2_cekf2_from_s
             else:
-                self._q2_switched = True
                 self.cekf2.set_process_noise(tuning.q_diag_cekf2())
         self._init_fault_tolerance(fault_tolerance, detector, r, m_e)
 
@@ -459,7 +459,6 @@ class FTCEKF:
             self._set_hold(False)
         if self._q2_from_s is not None and t_k >= self._q2_from_s:
             self._q2_from_s = None              # CEKF2 has come in from X0: its own rate noise
-            self._q2_switched = True
             if self._ft:
                 self._set_process_noise()
             else:
@@ -643,7 +642,7 @@ class FTCEKF:
         """Q of both filters: the tuning's, plus dead-reckoning noise while GPS is excluded."""
         ft = self.fault_tolerance
         q1 = self.tuning.q_diag()
-        q2 = self.tuning.q_diag_cekf2() if self._q2_switched else q1.copy()
+        q2 = self.tuning.q_diag_cekf2() if self._q2_own and self._q2_from_s is None else q1.copy()
         for f, q in ((self.cekf1, q1), (self.cekf2, q2)):
             if f is None:
                 continue
@@ -804,7 +803,6 @@ class FTCEKF:
             "ft": self._ft_state(),
             "hold_until_s": self._hold_until_s,
             "q2_from_s": self._q2_from_s,
-            "q2_switched": self._q2_switched,
         }
 
     def _ft_state(self) -> dict:
@@ -892,13 +890,12 @@ class FTCEKF:
             if self._hold_mask is not None:
                 self._set_hold(hold is not None)
             q2_from = state.get("q2_from_s")
-            switched = bool(state.get("q2_switched", False))
-            if (q2_from is not None or switched) and not (self.cekf2 is not None and self.tuning.Q2_cekf2 > 0.0):
-                raise ValueError("estimator state: CEKF2's own rate noise (Q2_cekf2), which this estimator has not")
+            if q2_from is not None and not self._q2_own:
+                raise ValueError("estimator state: CEKF2's own rate noise (Q2_cekf2) still to switch in, which "
+                                 "this estimator has not")
             self._q2_from_s = None if q2_from is None else float(q2_from)
-            self._q2_switched = switched
-            if self.cekf2 is not None and not self._ft:
-                self.cekf2.set_process_noise(self.tuning.q_diag_cekf2() if switched else self.tuning.q_diag())
+            if self._q2_own and not self._ft:
+                self.cekf2.set_process_noise(self.tuning.q_diag() if q2_from is not None else self.tuning.q_diag_cekf2())
         except (KeyError, TypeError) as exc:
             raise ValueError(f"malformed estimator state: {exc!r}") from exc
         self.active_mode = mode
