@@ -239,13 +239,13 @@ def resolve_r(r_preset: str, noise_profile: str, given: dict,
 
 #: per-step process noise of the augmented blocks (FilterTuning fields), in StateLayout block order
 AUGMENTED_Q: tuple[str, ...] = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag",
-                                "Q_wind", "Q_gyro_scale")
+                                "Q_wind", "Q_gyro_scale", "Q_torque_gain")
 #: their initial variances
 #: FilterTuning fields of the process model's airframe (plant_fmu.airframe)
 PROCESS_AIRFRAME: tuple[str, ...] = ("process_rotor_drag_kd", "process_inflow_kz", "process_rotor_radius_m",
                                      "process_tau_motor_s", "process_rotor_k_eta")
 AUGMENTED_P0: tuple[str, ...] = ("P0_gyro_bias", "P0_mag_bias", "P0_dist_torque", "P0_dist_force", "P0_drag",
-                                 "P0_wind", "P0_gyro_scale")
+                                 "P0_wind", "P0_gyro_scale", "P0_torque_gain")
 
 
 @dataclass(frozen=True)
@@ -316,8 +316,24 @@ class FilterTuning:
         with the bias states before ``bias_learning_start_s``.
     Q_wind, P0_wind : float
         [(m/s)^2] per step (a 0.01 m/s step: 1.4 m/s over 200 s) and initially (2 m/s sigma).
+    torque_gain_states : bool
+        Torque-gain states k_tau [1] per axis (estimator_fmu.states): the fractional error of
+        eq. (1)'s torque gains b1..b3, i.e. of the inertia (the true I is I / (1 + k_tau)).
+        CEKF1 learns them from the gyro; CEKF2, which has none, takes CEKF1's estimate of
+        ``torque_gain_lookback_s`` before the gyro is declared failed, and flies on it.  Held
+        with the bias states before ``bias_learning_start_s``.
+    Q_torque_gain, P0_torque_gain : float
+        [1] per step (1e-10: 0.14 % over 200 s) and initially (3e-3: a 5.5 % sigma, about a
+        uniform +-10 % spread of the inertia's, whose sigma is 5.8 %).  In the SMC's chattering the
+        gyro's scale factor and the inertia's error are one factor to the filter (the rates the
+        torques make, as the gyro reads them): with ``gyro_scale_states`` too, the scale factors
+        take the inertia's error and k_tau stays near 0; without them, k_tau takes both,
+        (1 + k_g) / (1 + inertia error) - 1 (tests/test_torque_gain.py).
+    torque_gain_lookback_s : float
+        [s] how long before the gyro's declaration CEKF1's torque gains are taken for CEKF2
+        (default 0.5 s: before the faulty readings the detector needed have reached them).
     bias_learning_start_s : float
-        [s] the bias states (and the scale-factor and wind states) take no correction before
+        [s] the bias states (and the scale-factor, wind and torque-gain states) take no correction before
         this time (their Kalman gain rows are zero): while the attitude converges from X0
         (the paper's 60 deg yaw error) the innovations are its error, which a bias state would
         otherwise absorb, and a hard-iron offset is not separable from the heading until the
@@ -373,6 +389,10 @@ class FilterTuning:
     process_rotor_radius_m: float = 0.0
     process_tau_motor_s: float = 0.0
     process_rotor_k_eta: float = 5.57e-6
+    torque_gain_states: bool = False
+    Q_torque_gain: float = 1e-10
+    P0_torque_gain: float = 3e-3
+    torque_gain_lookback_s: float = 0.5
     bias_learning_start_s: float = 5.0
     Q2_cekf2: float = 0.0
     Q2_cekf2_from_s: float = 3.0
@@ -380,12 +400,12 @@ class FilterTuning:
     def __post_init__(self) -> None:
         for name in ("Q1", "Q2", "Q3", "Q4") + AUGMENTED_Q:
             object.__setattr__(self, name, _nonneg(name, getattr(self, name)))
-        for name in ("bias_learning_start_s", "Q2_cekf2", "Q2_cekf2_from_s"):
+        for name in ("bias_learning_start_s", "Q2_cekf2", "Q2_cekf2_from_s", "torque_gain_lookback_s"):
             object.__setattr__(self, name, _nonneg(name, getattr(self, name)))
         for name in ("R1", "R2", "R3", "R4", "P0") + AUGMENTED_P0:
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
         for name in ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states",
-                     "gyro_scale_states"):
+                     "gyro_scale_states", "torque_gain_states"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ConfigError(name, f"must be True or False, got {getattr(self, name)!r}")
             object.__setattr__(self, name, bool(getattr(self, name)))
@@ -439,20 +459,37 @@ class FilterTuning:
         """The filters' :class:`~estimator_fmu.states.StateLayout`."""
         from estimator_fmu.states import StateLayout
         return StateLayout(self.gyro_bias_states, self.mag_bias_states, self.disturbance_states,
-                           self.drag_state, self.wind_states, self.gyro_scale_states)
+                           self.drag_state, self.wind_states, self.gyro_scale_states, self.torque_gain_states)
 
     def _blocks(self, prefix: str) -> list[float]:
         """The augmented blocks' ``prefix`` value, once per state of the block."""
         from estimator_fmu.states import BLOCK_SIZES
         return [getattr(self, prefix + b) for b in self.layout().blocks() for _ in range(BLOCK_SIZES[b])]
 
-    def q_diag_cekf2(self) -> np.ndarray:
-        """CEKF2's Q diagonal from ``Q2_cekf2_from_s`` on: :meth:`q_diag` with Q2_cekf2 on the
-        angle rates (when > 0)."""
+    def q_diag_cekf2(self, switched: bool = True) -> np.ndarray:
+        """CEKF2's Q diagonal: :meth:`q_diag` with, once ``switched`` (from ``Q2_cekf2_from_s``
+        on), Q2_cekf2 on the angle rates (when > 0), and 0 on the torque-gain states, which
+        CEKF2 does not estimate (:meth:`p0_cekf2`)."""
         q = self.q_diag()
-        if self.Q2_cekf2 > 0.0:
+        if switched and self.Q2_cekf2 > 0.0:
             q[3:6] = self.Q2_cekf2
+        o = self.layout().offset("torque_gain")
+        if o is not None:
+            q[o:o + 3] = 0.0
         return q
+
+    def p0_cekf2(self) -> np.ndarray:
+        """CEKF2's initial covariance: :meth:`p0` with the torque-gain states' rows and columns 0.
+        CEKF2 has no gyro, and the magnetometer and GPS see the inertia too weakly to learn it;
+        carrying k_tau's variance (as consider states) it flew worse after a gyro failure than
+        with k_tau as known (docs/campaigns.md, 77).  It flies k_tau as known: 0 until it takes CEKF1's at the gyro's declaration
+        (:meth:`estimator_fmu.ftcekf.FTCEKF._hand_torque_gain`)."""
+        p = self.p0()
+        o = self.layout().offset("torque_gain")
+        if o is not None:
+            p[o:o + 3, :] = 0.0
+            p[:, o:o + 3] = 0.0
+        return p
 
     def q_diag(self) -> np.ndarray:
         """Diagonal of Q (eq. (37)), shape (n,), blocks [Q1, Q2, Q3, Q4] x 3, then the

@@ -42,7 +42,7 @@ from scipy.linalg.lapack import dposv
 from plant_fmu.dynamics import JAC_COLS, JAC_CONST_COLS, JAC_CONST_ROWS, JAC_ROWS, QuadrotorModel, wrap_angle
 from plant_fmu.airframe import AF_JAC_COLS, AF_JAC_ROWS, NO_AIRFRAME, Airframe, AirframeRates, airframe_rk4
 from estimator_fmu.measurement import MeasurementStack
-from estimator_fmu.states import N_BASE, StateLayout
+from estimator_fmu.states import BLOCK_SIZES, N_BASE, StateLayout
 
 N_X = N_BASE
 _HALF = np.array(0.5)
@@ -156,6 +156,13 @@ class CEKF:
         self._drag = self.layout.offset("drag")
         self._wind = self.layout.offset("wind")
         self._additive = self._d_xi is not None or self._drag is not None
+        self._kt = kt = self.layout.offset("torque_gain")
+        if kt is not None:
+            c = model.params.coefficients()
+            self._b_torque = (c[11], c[12], c[13])       # b1, b2, b3 of eq. (1) [rad/s^2 per N or N.m]
+            # Phi entries of k_tau's columns: angle rows 0..2 and rate rows 3..5 (one per axis)
+            self._kt_flat = np.array([i * n + kt + i for i in range(3)] + [(3 + i) * n + kt + i for i in range(3)],
+                                     dtype=np.intp)
         #: the process model's airframe effects (plant_fmu.airframe; none by default: eqs. (1)-(4))
         self.airframe = airframe
         self._aero = None
@@ -263,6 +270,7 @@ class CEKF:
             self._set_phi_constants(dt_s)
         try:
             ob = model.omega_bar(u1, u2, u3, u4)
+            self._u0 = (u1, u2, u3, u4)
             if self._aero is not None:
                 s = self._predict_airframe(s, (u1, u2, u3, u4), ob, dt_s)
             else:
@@ -278,6 +286,8 @@ class CEKF:
             return
         if self._additive:
             s = self._disturb(list(s), dt_s)
+        if self._kt is not None:
+            s = self._torque_gain(list(s), dt_s)
         x[:] = s
         if not -math.pi <= s[2] < math.pi:    # wrap psi only when it leaves [-pi, pi): no round-off otherwise
             x[2] = wrap_angle(s[2])
@@ -309,6 +319,7 @@ class CEKF:
             if ua[4] == 1.0:
                 u0 = (ua[0], ua[1], ua[2], ua[3])
                 ob = self.model.omega_bar(*u0)
+                self._u0 = u0
         wind = _STILL_AIR
         sa = s
         if self._wind is not None:
@@ -403,6 +414,24 @@ class CEKF:
                 a = -c * xs[9 + i]
                 s[6 + i] += h2 * a
                 s[9 + i] += dt_s * a
+        return s
+
+    def _torque_gain(self, s: list, dt_s: float) -> list:
+        """The torque-gain states' share of the step, added to the RK4 result ``s`` (12 floats):
+        the angular acceleration k_tau * (b1 u2, b2 u3, b3 u4) of eq. (1)'s torque terms, held
+        over the step at the input applied at its start, as (Ts^2 / 2 a, Ts a) on (eta, eta_dot);
+        and its exact derivatives in Phi's k_tau columns."""
+        kt = self._kt
+        k = self._x[kt:kt + 3].tolist()
+        u = self._u0
+        b1, b2, b3 = self._b_torque
+        d = (b1 * u[1], b2 * u[2], b3 * u[3])
+        h2 = 0.5 * dt_s * dt_s
+        for i in range(3):
+            a = k[i] * d[i]
+            s[i] += h2 * a
+            s[3 + i] += dt_s * a
+        self._Phi.put(self._kt_flat, (h2 * d[0], h2 * d[1], h2 * d[2], dt_s * d[0], dt_s * d[1], dt_s * d[2]))
         return s
 
     # ------------------------------------------------------------------ update
@@ -536,6 +565,24 @@ class CEKF:
         self._xP[:] = other._xP
         self.healthy = other.healthy
         self.update_ok = other.update_ok
+        self._linearized = False
+
+    def take_block(self, block: str, source: np.ndarray, covariance: bool = True) -> None:
+        """Set the states of ``block`` (estimator_fmu.states) from ``source``, another filter's
+        :attr:`buffer` with the same layout: its estimate of the block and, with ``covariance``,
+        its covariance of the block (else zero: the block is then known), with no correlation to
+        this filter's other states (their rows and columns of P are zeroed)."""
+        o = self.layout.offset(block)
+        if o is None:
+            raise ValueError(f"take_block: this filter has no {block!r} states")
+        n = self.n
+        e = o + BLOCK_SIZES[block]
+        Ps = source[n:n + n * n].reshape(n, n)
+        self._x[o:e] = source[o:e]
+        self._P[o:e, :] = 0.0
+        self._P[:, o:e] = 0.0
+        if covariance:
+            self._P[o:e, o:e] = Ps[o:e, o:e]
         self._linearized = False
 
     def _symmetrize(self) -> None:

@@ -53,7 +53,7 @@ ISOLATION_MARGIN = 0.8
 #: codes of the windowed tests, whose declaration is confirmed by leave-one-out replays
 _WINDOW_CODES = (TEST_CODE["nis_upper"], TEST_CODE["nis_lower"])
 #: Augmented blocks held (zero gain, their P kept in S) until FilterTuning.bias_learning_start_s.
-HELD_BLOCKS: tuple[str, ...] = ("gyro_bias", "gyro_scale", "mag_bias", "wind")
+HELD_BLOCKS: tuple[str, ...] = ("gyro_bias", "gyro_scale", "mag_bias", "wind", "torque_gain")
 
 
 class FTCEKF:
@@ -125,7 +125,8 @@ class FTCEKF:
         self.cekf1 = CEKF(self.model, MeasurementStack(CEKF1_CHANNELS, r, tuning.gyro_model, m_e, lay),
                           q, tuning.X0, p0, af)
         self.cekf2 = (CEKF(self.model, MeasurementStack(CEKF2_CHANNELS, r, tuning.gyro_model, m_e, lay),
-                           q, tuning.X0, p0, af) if scenario == "ftcekf" else None)
+                           tuning.q_diag_cekf2(switched=False), tuning.X0, tuning.p0_cekf2(), af)
+                      if scenario == "ftcekf" else None)
         if not isinstance(detector, DetectorConfig):
             raise ValueError(f"detector must be a DetectorConfig, got {type(detector).__name__}")
         self.noise_profile = str(noise_profile)
@@ -487,6 +488,7 @@ class FTCEKF:
         if f2 is not None and self.active_mode == 1 and self.detector.fault_flag:
             self.active_mode = 2                 # hand over to the warm CEKF2
             self.handover_reason = 1
+            self._hand_torque_gain()
         self._check_active(t_k)
 
     def _gyro_detectors(self, t_k: float, z_gyro) -> None:
@@ -552,6 +554,7 @@ class FTCEKF:
             if f2 is not None and self.active_mode == 1:
                 self.active_mode = 2
                 self.handover_reason = 1
+                self._hand_torque_gain()
         # ---- other sensors: exclude, roll back, replay without them
         self._overridden = False
         if declared:
@@ -595,6 +598,26 @@ class FTCEKF:
             self._check_active(t_k)
         if k % self._snap_every == 0:
             self._snapshot(k)
+
+    def _hand_torque_gain(self) -> None:
+        """CEKF2 takes CEKF1's torque-gain states (FilterTuning.torque_gain_states) as the gyro
+        is declared failed: learned from the gyro, they are what CEKF2 cannot learn without
+        it, and it flies them as known (no variance, FilterTuning.p0_cekf2).  From the newest snapshot at least ``torque_gain_lookback_s`` old (the every-sensor
+        layer's history), before the faulty readings the detector needed reached them; without
+        that layer, or before the first such snapshot, CEKF1's current values."""
+        f1, f2 = self.cekf1, self.cekf2
+        if f2 is None or self.layout.offset("torque_gain") is None or not f1.healthy:
+            return
+        src = f1.buffer
+        if self._ft and self._ring_n and self._dt_s:
+            k_max = self._k - int(round(self.tuning.torque_gain_lookback_s / self._dt_s))
+            best = -1
+            for j, kj in enumerate(self._snk):
+                if 0 <= kj <= k_max and self._snf[j][0] and (best < 0 or kj > self._snk[best]):
+                    best = j
+            if best >= 0:
+                src = self._snA[best]
+        f2.take_block("torque_gain", src, covariance=False)
 
     def _mag_plausible(self, z_mag) -> bool:
         """The reading's norm is within 0.5 .. 1.5 x the Earth field's the filter assumes."""
@@ -642,7 +665,7 @@ class FTCEKF:
         """Q of both filters: the tuning's, plus dead-reckoning noise while GPS is excluded."""
         ft = self.fault_tolerance
         q1 = self.tuning.q_diag()
-        q2 = self.tuning.q_diag_cekf2() if self._q2_own and self._q2_from_s is None else q1.copy()
+        q2 = self.tuning.q_diag_cekf2(switched=self._q2_from_s is None)
         for f, q in ((self.cekf1, q1), (self.cekf2, q2)):
             if f is None:
                 continue
@@ -895,7 +918,7 @@ class FTCEKF:
                                  "this estimator has not")
             self._q2_from_s = None if q2_from is None else float(q2_from)
             if self._q2_own and not self._ft:
-                self.cekf2.set_process_noise(self.tuning.q_diag() if q2_from is not None else self.tuning.q_diag_cekf2())
+                self.cekf2.set_process_noise(self.tuning.q_diag_cekf2(switched=q2_from is None))
         except (KeyError, TypeError) as exc:
             raise ValueError(f"malformed estimator state: {exc!r}") from exc
         self.active_mode = mode

@@ -53,6 +53,8 @@ _AUG_OUT = {
                    "unmodelled acceleration d_xi (earth frame)"),
     "drag": (("drag_hat",), "1/s", "horizontal drag per unit mass c_d"),
     "wind": (("wind_x_hat", "wind_y_hat"), "m/s", "horizontal wind (earth frame) w"),
+    "torque_gain": (("torque_gain_x_hat", "torque_gain_y_hat", "torque_gain_z_hat"), "1",
+                    "torque-gain error k_tau (true inertia I / (1 + k_tau))"),
 }
 #: FMU parameters of the augmented states: (switch, [(Q name, P0 name, unit, words)])
 _AUG_PARAMS = (
@@ -69,6 +71,9 @@ _AUG_PARAMS = (
      (("Q_drag", "P0_drag", "1/s2", "drag"),)),
     ("wind_states", "horizontal wind states (w_x, w_y), on which the drag acts (needs process_rotor_drag_kd > 0)",
      (("Q_wind", "P0_wind", "m2/s2", "wind"),)),
+    ("torque_gain_states", "torque-gain states k_tau, eta_ddot += k_tau (b1 u2, b2 u3, b3 u4) (the inertia's "
+     "error, learned with the gyro; CEKF2 takes CEKF1's when the gyro is declared failed)",
+     (("Q_torque_gain", "P0_torque_gain", "1", "torque gain"),)),
 )
 _SIGMA_NAMES = tuple("sigma_" + n for n in STATE_NAMES)
 _DETECTOR = DetectorConfig()
@@ -212,8 +217,8 @@ class FTCEKF(ProjectSlave):
         self.real("P0", "parameter", min=0.0, start=_TUNING.P0,
                   description="initial covariance P0 * I(12) (variance in each state's unit squared), > 0")
         self.real("bias_learning_start_s", "parameter", unit="s", min=0.0, start=_TUNING.bias_learning_start_s,
-                  description="the bias, scale-factor and wind states (gyro_bias_states, mag_bias_states, "
-                              "gyro_scale_states, wind_states) take no correction before this time [s]: the "
+                  description="the bias, scale-factor, wind and torque-gain states (gyro_bias_states, "
+                              "mag_bias_states, gyro_scale_states, wind_states, torque_gain_states) take no correction before this time [s]: the "
                               "attitude converges from X0 first")
         self.real("Q2_cekf2", "parameter", unit="rad2/s2", min=0.0, start=_TUNING.Q2_cekf2,
                   description="CEKF2's process noise variance per step on the angle rates from Q2_cekf2_from_s "
@@ -221,6 +226,9 @@ class FTCEKF(ProjectSlave):
                               "its rates, and the heading about the Earth's field, on the model")
         self.real("Q2_cekf2_from_s", "parameter", unit="s", min=0.0, start=_TUNING.Q2_cekf2_from_s,
                   description="CEKF2 flies Q2 until this time [s], while it converges from X0, then Q2_cekf2")
+        self.real("torque_gain_lookback_s", "parameter", unit="s", min=0.0, start=_TUNING.torque_gain_lookback_s,
+                  description="CEKF2 takes CEKF1's torque-gain states (torque_gain_states) from this long before "
+                              "the gyro's declaration [s], before the faulty readings reached them")
         for name in PROCESS_AIRFRAME:
             base = name[len("process_"):]
             self.real(name, "parameter", unit=AIRFRAME_UNITS[base], min=0.0, start=getattr(_TUNING, name),
@@ -389,7 +397,8 @@ class FTCEKF(ProjectSlave):
                                    mag_bias_states=bool(self.mag_bias_states),
                                    gyro_scale_states=bool(self.gyro_scale_states))
             aug = {"bias_learning_start_s": float(self.bias_learning_start_s), "Q2_cekf2": float(self.Q2_cekf2),
-                   "Q2_cekf2_from_s": float(self.Q2_cekf2_from_s)}
+                   "Q2_cekf2_from_s": float(self.Q2_cekf2_from_s),
+                   "torque_gain_lookback_s": float(self.torque_gain_lookback_s)}
             aug.update({n: float(getattr(self, n)) for n in PROCESS_AIRFRAME})
             for switch, _words, blocks in _AUG_PARAMS:
                 aug[switch] = bool(getattr(self, switch))

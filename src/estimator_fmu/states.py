@@ -21,6 +21,12 @@ adds optional blocks, appended in this order when switched on:
   model's drag acts (air velocity xi - w, eqs. (2), (4) and the airframe's rotor drag,
   plant_fmu.airframe); a random walk.  Only with rotor drag in the process model
   (FilterTuning.process_rotor_drag_kd): without it the wind barely enters the model.
+* ``torque_gain``: k_tau [1], the fractional error of the model's torque-to-angular-
+  acceleration gains b1, b2, b3 (d / I_x, d / I_y, 1 / I_z, eq. (1)) per axis:
+  eta_ddot += k_tau * (b1 u2, b2 u3, b3 u4), so that the true inertia is I / (1 + k_tau);
+  a random walk.  Learned while the gyro sees the rates the torques make; a filter without
+  the gyro (CEKF2) takes CEKF1's value when the gyro is declared failed
+  (:class:`~estimator_fmu.ftcekf.FTCEKF`).
 
 With every block off the layout is the paper's and the filter takes its 12-state path,
 bit for bit.
@@ -31,13 +37,14 @@ from dataclasses import dataclass
 
 N_BASE = 12
 #: names of the augmented blocks, in the order they are appended
-BLOCKS: tuple[str, ...] = ("gyro_bias", "gyro_scale", "mag_bias", "dist_torque", "dist_force", "drag", "wind")
+BLOCKS: tuple[str, ...] = ("gyro_bias", "gyro_scale", "mag_bias", "dist_torque", "dist_force", "drag", "wind",
+                           "torque_gain")
 #: number of states of each block
 BLOCK_SIZES: dict[str, int] = {"gyro_bias": 3, "gyro_scale": 3, "mag_bias": 3, "dist_torque": 3, "dist_force": 3, "drag": 1,
-                               "wind": 2}
+                               "wind": 2, "torque_gain": 3}
 #: unit of each augmented block's states (FMU variable names carry it)
 BLOCK_UNITS: dict[str, str] = {"gyro_bias": "rad/s", "gyro_scale": "1", "mag_bias": "uT", "dist_torque": "rad/s2",
-                               "dist_force": "m/s2", "drag": "1/s", "wind": "m/s"}
+                               "dist_force": "m/s2", "drag": "1/s", "wind": "m/s", "torque_gain": "1"}
 
 
 @dataclass(frozen=True)
@@ -50,12 +57,13 @@ class StateLayout:
     drag: bool = False
     wind: bool = False
     gyro_scale: bool = False
+    torque_gain: bool = False
 
     def blocks(self) -> tuple[str, ...]:
         """The augmented blocks switched on, in state order."""
         on = {"gyro_bias": self.gyro_bias, "gyro_scale": self.gyro_scale, "mag_bias": self.mag_bias,
               "dist_torque": self.disturbance, "dist_force": self.disturbance, "drag": self.drag,
-              "wind": self.wind}
+              "wind": self.wind, "torque_gain": self.torque_gain}
         return tuple(b for b in BLOCKS if on[b])
 
     @property

@@ -220,6 +220,9 @@ class RunParams:
     wind_states: bool = False
     #: gyroscope scale-factor states (matched R then leaves the scale-factor term out of R2)
     gyro_scale_states: bool = False
+    #: torque-gain states (the inertia's error, learned with the gyro; CEKF2 takes CEKF1's at the
+    #: gyro's declaration)
+    torque_gain_states: bool = False
     #: once the gyro is declared, a windowed test does not exclude a magnetometer still reading
     #: an Earth-strength field (FaultToleranceConfig.keep_last_attitude)
     keep_last_attitude: bool = False
@@ -238,6 +241,11 @@ class RunParams:
     #: 0 = Q2 throughout)
     Q2_cekf2: Optional[float] = None
     Q2_cekf2_from_s: Optional[float] = None
+    #: the torque-gain states' per-step and initial variances [1] and CEKF2's look-back [s]
+    #: (None: FilterTuning's)
+    Q_torque_gain: Optional[float] = None
+    P0_torque_gain: Optional[float] = None
+    torque_gain_lookback_s: Optional[float] = None
     #: the true plant's airframe effects (docs/airframe.md): "off" (the paper's plant) or
     #: "recommended" (plant_fmu.airframe.RECOMMENDED); the four coefficients below override the
     #: preset's value when >= 0 (-1 = the preset's; 0 = that effect off)
@@ -354,7 +362,8 @@ class RunParams:
                             gyro_model=self.gyro_model, gyro_bias_states=self.gyro_bias_states,
                             mag_bias_states=self.mag_bias_states, disturbance_states=self.disturbance_states,
                             drag_state=self.drag_state, wind_states=self.wind_states,
-                            gyro_scale_states=self.gyro_scale_states, **aug)
+                            gyro_scale_states=self.gyro_scale_states,
+                            torque_gain_states=self.torque_gain_states, **aug)
 
     def _real_sensor_settings(self) -> dict:
         """lsb / calibration_s of the tests (None: the estimator fills them from the profile)."""
@@ -488,6 +497,7 @@ class RunParams:
             est.update(gyro_bias_states=tun.gyro_bias_states, mag_bias_states=tun.mag_bias_states,
                        disturbance_states=tun.disturbance_states, drag_state=tun.drag_state,
                        wind_states=tun.wind_states, gyro_scale_states=tun.gyro_scale_states,
+                       torque_gain_states=tun.torque_gain_states, torque_gain_lookback_s=tun.torque_gain_lookback_s,
                        bias_learning_start_s=tun.bias_learning_start_s,
                        **{n: getattr(tun, n) for n in AUGMENTED_Q + AUGMENTED_P0})
         if tun.Q2_cekf2 > 0.0:
@@ -510,7 +520,7 @@ class RunParams:
 #: RunParams fields whose None means FilterTuning's default
 _AUG_OPTIONAL = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "Q_wind",
                  "Q_gyro_scale", "bias_learning_start_s", "P0_gyro_scale", "P0_wind", "Q2_cekf2",
-                 "Q2_cekf2_from_s")
+                 "Q2_cekf2_from_s", "Q_torque_gain", "P0_torque_gain", "torque_gain_lookback_s")
 PARAM_FIELDS = {f.name: f for f in fields(RunParams)}
 _DEFAULTS = RunParams()
 _CHOICES: dict[str, tuple] = {
@@ -522,9 +532,10 @@ _CHOICES: dict[str, tuple] = {
     "airframe": AIRFRAME_PRESETS, "estimator_airframe": ("off", "nominal"),
 }
 _POSITIVE = {"smc_attitude_k_over_sigma_1_s", "duration_s", "step_size_s", "mass_factor", "inertia_factor", "gust_tau_s",
-             "Q1", "Q2", "Q3", "Q4", "R1", "R2", "R3", "R4", "mu", "rho", "P0_gyro_scale", "P0_wind"}
+             "Q1", "Q2", "Q3", "Q4", "R1", "R2", "R3", "R4", "mu", "rho", "P0_gyro_scale", "P0_wind",
+             "P0_torque_gain"}
 _NONNEG = {"Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "Q_wind", "Q_gyro_scale",
-           "bias_learning_start_s", "Q2_cekf2", "Q2_cekf2_from_s",
+           "bias_learning_start_s", "Q2_cekf2", "Q2_cekf2_from_s", "Q_torque_gain", "torque_gain_lookback_s",
            "stop_after_fault_s", "gps_rate_hz", "fault_time_s", "fault2_time_s", "drag_factor", "gust_sigma_m_s",
            "arming_delay_s", "helix_radius_m", "line_speed_m_s", "pfa_lower", "ft_pfa_lower"}
 
@@ -589,7 +600,8 @@ def check_value(name: str, value: Any, where: str) -> Any:
 #: still resumes and --verify-fmu still compares its records.  to_dict keeps every key.
 _HASH_OMIT_AT_DEFAULT = (("airframe",) + AIRFRAME_OVERRIDES
                          + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states",
-                            "gyro_scale_states", "keep_last_attitude", "estimator_airframe", "smc_attitude_k_over_sigma_1_s",
+                            "gyro_scale_states", "torque_gain_states", "keep_last_attitude", "estimator_airframe",
+                            "smc_attitude_k_over_sigma_1_s",
                             "ft_window_gps_pos")
                          + _AUG_OPTIONAL)
 

@@ -1,0 +1,184 @@
+"""Torque-gain states k_tau (issue 14: model mismatch): the inertia's error, learned by CEKF1
+from the gyro and handed to CEKF2 when the gyro is declared failed (estimator_fmu.states).
+
+Tiers: the prediction and its Phi columns against central differences (paper model and the
+airframe path with its motor lag), the layout without the block unchanged, a closed-loop flight
+in which CEKF1 finds the truth's inertia, CEKF2's handover (from before the faulty readings, as a
+known parameter), and the FMU adapter's parameters and outputs.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from estimator_fmu.config import FilterTuning
+from estimator_fmu.ekf import CEKF
+from estimator_fmu.ftcekf import FTCEKF
+from estimator_fmu.measurement import CEKF1_CHANNELS, MeasurementStack
+from estimator_fmu.states import StateLayout
+from plant_fmu.airframe import Airframe
+from plant_fmu.dynamics import QuadrotorModel
+
+from test_estimator_core import central_jacobian
+
+TS = 0.01
+LAY = StateLayout(torque_gain=True)
+
+
+def _x0(seed: int = 5) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    x = np.concatenate([rng.uniform(-0.4, 0.4, 3), rng.uniform(-1, 1, 3), rng.uniform(-3, 3, 3), rng.uniform(-1, 1, 3)])
+    return np.concatenate([x, (0.08, -0.05, 0.03)])
+
+
+@pytest.mark.parametrize("airframe", [Airframe(), Airframe(rotor_drag_kd=1e-4, tau_motor_s=0.02)],
+                         ids=["paper-model", "airframe-lag"])
+def test_prediction_and_its_phi_columns(airframe):
+    """x_bar = the model's step + (Ts^2 / 2, Ts) k_tau b u on (eta, eta_dot), with u the input
+    applied at the step's start (b1..b3 of eq. (1)); Phi's k_tau columns are the central
+    differences of that prediction, and k_tau is a random walk."""
+    model = QuadrotorModel()
+    stack = MeasurementStack(CEKF1_CHANNELS, None, "body", layout=LAY)
+    u = (4.9, 0.03, -0.02, 0.004)
+    x0 = _x0()
+
+    def pred(v):
+        f = CEKF(model, stack, np.zeros(LAY.n), v, 1e-3, airframe)
+        f.predict(u, TS)
+        return f.x.copy()
+
+    f = CEKF(model, stack, np.zeros(LAY.n), x0, 1e-3, airframe)
+    f.predict(u, TS)
+    fd = central_jacobian(pred, x0, eps=1e-6)
+    np.testing.assert_allclose(f._Phi[:, 12:15], fd[:, 12:15], rtol=1e-6, atol=1e-10)
+    np.testing.assert_array_equal(f.x[12:15], x0[12:15])
+    # the additive term itself: the difference to the same prediction with k_tau = 0
+    b = model.params.coefficients()[11:14]
+    d = np.array([b[0] * u[1], b[1] * u[2], b[2] * u[3]])
+    x_0 = pred(np.concatenate([x0[:12], np.zeros(3)]))
+    np.testing.assert_allclose(f.x[3:6] - x_0[3:6], TS * x0[12:15] * d, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(f.x[0:3] - x_0[0:3], 0.5 * TS * TS * x0[12:15] * d, rtol=1e-6, atol=1e-15)
+    np.testing.assert_array_equal(f.x[6:12], x_0[6:12])
+
+
+def test_with_a_motor_lag_the_term_takes_the_applied_input():
+    """With the process model's motor lag the torque-gain term uses the input applied at the
+    step's start (the lag's state), not the new command."""
+    model = QuadrotorModel()
+    stack = MeasurementStack(CEKF1_CHANNELS, None, "body", layout=LAY)
+    af = Airframe(rotor_drag_kd=1e-4, tau_motor_s=0.02)
+    f = CEKF(model, stack, np.zeros(LAY.n), _x0(), 1e-3, af)
+    f.predict((4.9, 0.03, -0.02, 0.004), TS)
+    ua = f.u_applied
+    g = CEKF(model, stack, np.zeros(LAY.n), _x0(), 1e-3, af)
+    g.copy_from(f)
+    g.x[12:15] = 0.0
+    u_new = (5.2, -0.04, 0.05, -0.006)
+    f.predict(u_new, TS)
+    g.predict(u_new, TS)
+    b = model.params.coefficients()[11:14]
+    d = np.array([b[0] * ua[1], b[1] * ua[2], b[2] * ua[3]])
+    assert abs(ua[1] - u_new[1]) > 0.01
+    np.testing.assert_allclose(f.x[3:6] - g.x[3:6], TS * _x0()[12:15] * d, rtol=1e-9, atol=1e-15)
+
+
+def test_the_block_is_appended_and_off_by_default():
+    assert FilterTuning().layout() == StateLayout()
+    lay = FilterTuning(torque_gain_states=True, gyro_bias_states=True).layout()
+    assert lay.blocks() == ("gyro_bias", "torque_gain") and lay.offset("torque_gain") == 15 and lay.n == 18
+    tun = FilterTuning(torque_gain_states=True)
+    assert tun.q_diag()[12:].tolist() == [tun.Q_torque_gain] * 3
+    # CEKF2 does not estimate them: no process noise, no initial variance, no correlation
+    assert tun.q_diag_cekf2()[12:].tolist() == [0.0] * 3
+    p2 = tun.p0_cekf2()
+    assert np.all(p2[12:, :] == 0.0) and np.all(p2[:, 12:] == 0.0)
+    np.testing.assert_array_equal(p2[:12, :12], tun.p0()[:12, :12])
+
+
+# ------------------------------------------------------------------ closed loop
+def _flight(**kw):
+    from cosim.studies.campaign.params import make_params
+    from cosim.flight import coreloop
+    made = []
+    orig = coreloop.FTCEKF
+
+    def keep(*a, **k):
+        e = orig(*a, **k)
+        made.append(e)
+        return e
+    d = dict(noise="realistic", trajectory="helix", fault_mode="none", fault_tolerance="on", duration_s=20.0, seed=11,
+             inertia_factor=1.08, torque_gain_states=True, gyro_bias_states=True, mag_bias_states=True,
+             bias_learning_start_s=1.0)
+    d.update(kw)
+    p = make_params(d, "test")
+    coreloop.FTCEKF = keep
+    try:
+        res = coreloop.simulate(p.loop_config(), record=False)
+    finally:
+        coreloop.FTCEKF = orig
+    return res, made[0], p
+
+
+def _expected_k() -> np.ndarray:
+    """What the gyro shows CEKF1 of an 8 % heavier inertia: the rates the torques make scaled by
+    1 / 1.08, read through the realistic gyro's scale factors (1 + s_g).  In the SMC's chattering
+    the two are one factor, and k_tau takes both: (1 + s_g) / 1.08 - 1."""
+    from sensors_fmu.models import NOISE_PROFILES
+    return (1.0 + np.array(NOISE_PROFILES["realistic"].gyro_scale_error)) / 1.08 - 1.0
+
+
+def test_cekf1_finds_the_truths_inertia():
+    """Truth 8 % more inertia than the model: CEKF1's torque gains are the factor the gyro shows
+    (the inertia's 1 / 1.08 times the gyro's scale factor, :func:`_expected_k`) within 0.5 % on
+    roll and pitch and 1 % on yaw (its torque is the smallest) after 20 s of a helix."""
+    res, est, _ = _flight()
+    assert res.completed
+    o = est.layout.offset("torque_gain")
+    k = est.cekf1.x[o:o + 3]
+    np.testing.assert_allclose(k[:2], _expected_k()[:2], atol=0.005)
+    np.testing.assert_allclose(k[2], _expected_k()[2], atol=0.01)
+    # CEKF2 flies them as known, 0 while the gyro is healthy
+    assert np.all(est.cekf2.x[o:o + 3] == 0.0) and np.all(est.cekf2.P[o:o + 3, :] == 0.0)
+
+
+def test_cekf2_takes_cekf1s_torque_gains_from_before_the_failure(monkeypatch):
+    """Gyro zero at 12 s: CEKF2's k_tau is CEKF1's of at least torque_gain_lookback_s before the
+    declaration (the faulty readings have since pulled CEKF1's away), with no variance."""
+    seen = []
+    orig = FTCEKF._hand_torque_gain
+
+    def hand(self):
+        o = self.layout.offset("torque_gain")
+        seen.append((self.time_s, self.cekf1.x[o:o + 3].copy()))
+        orig(self)
+    monkeypatch.setattr(FTCEKF, "_hand_torque_gain", hand)
+    res, est, p = _flight(fault_sensor="gyro", fault_mode="zero", fault_time_s=12.0, stop_after_fault_s=3.0,
+                          duration_s=15.0)
+    assert len(seen) == 1
+    t_decl, k1_at_decl = seen[0]
+    assert 12.0 <= t_decl < 12.2
+    o = est.layout.offset("torque_gain")
+    k2 = est.cekf2.x[o:o + 3]
+    np.testing.assert_allclose(k2[:2], _expected_k()[:2], atol=0.005)      # the learned value ...
+    assert np.max(np.abs(k1_at_decl - k2)) > 0.01                          # ... not the one the fault pulled
+    assert np.all(est.cekf2.P[o:o + 3, :] == 0.0)                       # flown as known
+
+
+def test_slave_parameters_reach_the_core_and_its_outputs():
+    """FTCEKF.fmu's torque_gain_states, Q / P0_torque_gain and torque_gain_lookback_s build the
+    core's filters; its torque_gain_*_hat outputs are CEKF1's estimate (0 when the block is off)."""
+    from test_estimator_slave import flight_inputs, make_slave, set_inputs
+    z, g, u, _ = flight_inputs(3.0)
+    a = make_slave(torque_gain_states=True, Q_torque_gain=2e-10, P0_torque_gain=2e-3, torque_gain_lookback_s=0.3,
+                   bias_learning_start_s=1.0)
+    t = a.core.tuning
+    assert a.core.layout.blocks() == ("torque_gain",)
+    assert (t.Q_torque_gain, t.P0_torque_gain, t.torque_gain_lookback_s) == (2e-10, 2e-3, 0.3)
+    assert a.core.cekf1.P[12, 12] == 2e-3 and a.core.cekf2.P[12, 12] == 0.0
+    for k in range(1, len(u)):
+        set_inputs(a, z[k], g[k], u[k])
+        assert a.do_step((k - 1) * TS, TS)
+    k1 = a.core.augmented_estimate()["torque_gain"][0]
+    assert [a.torque_gain_x_hat, a.torque_gain_y_hat, a.torque_gain_z_hat] == list(k1)
+    assert a.torque_gain_x_hat != 0.0                        # learning after 1 s
+    assert make_slave().torque_gain_x_hat == 0.0
