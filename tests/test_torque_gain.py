@@ -164,6 +164,22 @@ def test_cekf2_takes_cekf1s_torque_gains_from_before_the_failure(monkeypatch):
     assert np.all(est.cekf2.P[o:o + 3, :] == 0.0)                       # flown as known
 
 
+def test_cekf1_learns_afresh_when_the_gyro_is_readmitted(monkeypatch):
+    """A 5 s gyro outage: CEKF1 restarts from CEKF2, which flew the torque gains as known (no
+    variance); at the re-admission CEKF1 gets P0_torque_gain back, so that it learns them again."""
+    import test_fault_tolerance as tft
+    tun = FilterTuning(torque_gain_states=True, bias_learning_start_s=1.0)
+    monkeypatch.setattr(tft, "FTCEKF", lambda **kw: FTCEKF(tuning=tun, **kw))
+    r = tft.fly(42.0, edit=tft._outage(1, 30.0, 35.0))
+    est = r["est"]
+    assert [(e["event"], e["sensor"]) for e in est.events] == [("declared", "gyro"), ("cleared", "gyro")]
+    o = est.layout.offset("torque_gain")
+    assert est.active_mode == 1 and np.all(est.cekf2.P[o:o + 3, :] == 0.0)
+    v = np.diag(est.cekf1.P)[o:o + 3]
+    # 5 s of learning from P0 (3e-3) leave 1e-4 .. 3e-3; without the reset, Q_torque_gain's 5e-8
+    assert np.all(v > 1e-5) and np.all(v <= tun.P0_torque_gain)
+
+
 def test_slave_parameters_reach_the_core_and_its_outputs():
     """FTCEKF.fmu's torque_gain_states, Q / P0_torque_gain and torque_gain_lookback_s build the
     core's filters; its torque_gain_*_hat outputs are CEKF1's estimate (0 when the block is off)."""

@@ -585,6 +585,18 @@ class CEKF:
             self._P[o:e, o:e] = Ps[o:e, o:e]
         self._linearized = False
 
+    def set_block_variance(self, block: str, variance: float) -> None:
+        """Give the states of ``block`` the covariance ``variance`` * I, uncorrelated with the
+        other states (their estimate is kept)."""
+        o = self.layout.offset(block)
+        if o is None:
+            raise ValueError(f"set_block_variance: this filter has no {block!r} states")
+        e = o + BLOCK_SIZES[block]
+        self._P[o:e, :] = 0.0
+        self._P[:, o:e] = 0.0
+        self._P[o:e, o:e] = np.eye(e - o) * float(variance)
+        self._linearized = False
+
     def _symmetrize(self) -> None:
         """P <- (P + P^T) / 2 in place."""
         np.add(self._P, self._PT, self._T)

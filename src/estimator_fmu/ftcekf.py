@@ -585,6 +585,9 @@ class FTCEKF:
             self._event("cleared", sname, t_k, "")
             if sname == "gyro":
                 f1.copy_from(f2)
+                if self.layout.torque_gain:
+                    # CEKF2 flew CEKF1's torque gains as known: CEKF1 learns them afresh
+                    f1.set_block_variance("torque_gain", self.tuning.P0_torque_gain)
                 self.detector.reset()
                 self.active_mode = 1
                 self.handover_reason = 4
