@@ -333,8 +333,8 @@ class FilterTuning:
         [s] how long before the gyro's declaration CEKF1's torque gains are taken for CEKF2
         (default 0.5 s: before the faulty readings the detector needed have reached them).
     bias_learning_start_s : float
-        [s] the bias states (and the scale-factor, wind and torque-gain states) take no correction before
-        this time (their Kalman gain rows are zero): while the attitude converges from X0
+        [s] the bias states (and the scale-factor, wind and torque-gain states) take no correction
+        before this time (their Kalman gain rows are zero): while the attitude converges from X0
         (the paper's 60 deg yaw error) the innovations are its error, which a bias state would
         otherwise absorb, and a hard-iron offset is not separable from the heading until the
         vehicle moves.  The wind, through the drag, trades against the tilt: learning from
@@ -482,8 +482,8 @@ class FilterTuning:
         """CEKF2's initial covariance: :meth:`p0` with the torque-gain states' rows and columns 0.
         CEKF2 has no gyro, and the magnetometer and GPS see the inertia too weakly to learn it;
         carrying k_tau's variance (as consider states) it flew worse after a gyro failure than
-        with k_tau as known (docs/campaigns.md, 77).  It flies k_tau as known: 0 until it takes CEKF1's at the gyro's declaration
-        (:meth:`estimator_fmu.ftcekf.FTCEKF._hand_torque_gain`)."""
+        with k_tau as known (docs/campaigns.md, 77).  It flies k_tau as known: 0 until it takes
+        CEKF1's at the gyro's declaration (:meth:`estimator_fmu.ftcekf.FTCEKF._hand_torque_gain`)."""
         p = self.p0()
         o = self.layout().offset("torque_gain")
         if o is not None:

@@ -425,7 +425,7 @@ class CEKF:
         k = self._x[kt:kt + 3].tolist()
         u = self._u0
         b1, b2, b3 = self._b_torque
-        d = (b1 * u[1], b2 * u[2], b3 * u[3])
+        d = (b1 * u[1], b2 * u[2], b3 * u[3])        # eq. (1)'s torque terms [rad/s^2]
         h2 = 0.5 * dt_s * dt_s
         for i in range(3):
             a = k[i] * d[i]

@@ -605,9 +605,10 @@ class FTCEKF:
     def _hand_torque_gain(self) -> None:
         """CEKF2 takes CEKF1's torque-gain states (FilterTuning.torque_gain_states) as the gyro
         is declared failed: learned from the gyro, they are what CEKF2 cannot learn without
-        it, and it flies them as known (no variance, FilterTuning.p0_cekf2).  From the newest snapshot at least ``torque_gain_lookback_s`` old (the every-sensor
-        layer's history), before the faulty readings the detector needed reached them; without
-        that layer, or before the first such snapshot, CEKF1's current values."""
+        it, and it flies them as known (no variance, FilterTuning.p0_cekf2).  From the newest
+        snapshot at least ``torque_gain_lookback_s`` old (the every-sensor layer's history),
+        before the faulty readings the detector needed reached them; without that layer, or
+        before the first such snapshot, CEKF1's current values."""
         f1, f2 = self.cekf1, self.cekf2
         if f2 is None or self.layout.offset("torque_gain") is None or not f1.healthy:
             return

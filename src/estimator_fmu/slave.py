@@ -218,7 +218,8 @@ class FTCEKF(ProjectSlave):
                   description="initial covariance P0 * I(12) (variance in each state's unit squared), > 0")
         self.real("bias_learning_start_s", "parameter", unit="s", min=0.0, start=_TUNING.bias_learning_start_s,
                   description="the bias, scale-factor, wind and torque-gain states (gyro_bias_states, "
-                              "mag_bias_states, gyro_scale_states, wind_states, torque_gain_states) take no correction before this time [s]: the "
+                              "mag_bias_states, gyro_scale_states, wind_states, torque_gain_states) take no "
+                              "correction before this time [s]: the "
                               "attitude converges from X0 first")
         self.real("Q2_cekf2", "parameter", unit="rad2/s2", min=0.0, start=_TUNING.Q2_cekf2,
                   description="CEKF2's process noise variance per step on the angle rates from Q2_cekf2_from_s "

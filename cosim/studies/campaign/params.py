@@ -497,7 +497,8 @@ class RunParams:
             est.update(gyro_bias_states=tun.gyro_bias_states, mag_bias_states=tun.mag_bias_states,
                        disturbance_states=tun.disturbance_states, drag_state=tun.drag_state,
                        wind_states=tun.wind_states, gyro_scale_states=tun.gyro_scale_states,
-                       torque_gain_states=tun.torque_gain_states, torque_gain_lookback_s=tun.torque_gain_lookback_s,
+                       torque_gain_states=tun.torque_gain_states,
+                       torque_gain_lookback_s=tun.torque_gain_lookback_s,
                        bias_learning_start_s=tun.bias_learning_start_s,
                        **{n: getattr(tun, n) for n in AUGMENTED_Q + AUGMENTED_P0})
         if tun.Q2_cekf2 > 0.0:
