@@ -11,8 +11,9 @@ a rollback and of dead-reckoning).  Prints the median per-step time of each and
 their ratio (the issue's budget: new / old <= 1.2 with every sensor monitored).
 Also this revision with augmented states (issue 14): the 18-state filter (gyro and
 magnetometer bias), every block of the first set on (25 states), and the recommended
-21-state filter of campaigns 68-70 (gyro bias and scale factor, magnetometer bias, wind,
-with the airframe and its motor lag in the process model), against its own 12-state filter.
+23-state filter of campaigns 68-70 (gyro bias and scale factor, magnetometer bias, wind,
+with the airframe and its motor lag in the process model), and the same with torque-gain
+states in place of the scale-factor states (campaigns 77-79), against its own 12-state filter.
 """
 from __future__ import annotations
 
@@ -70,7 +71,10 @@ def main(argv=None) -> int:
     aug = {"new_18": (New, {"tuning": FilterTuning(gyro_bias_states=True, mag_bias_states=True)}),
            "new_25": (New, {"tuning": FilterTuning(gyro_bias_states=True, mag_bias_states=True,
                                                    disturbance_states=True, drag_state=True)}),
-           "new_21af": (New, {"tuning": FilterTuning(gyro_bias_states=True, gyro_scale_states=True,
+           "new_23af": (New, {"tuning": FilterTuning(gyro_bias_states=True, gyro_scale_states=True,
+                                                     mag_bias_states=True, wind_states=True,
+                                                     **{"process_" + k: v for k, v in RECOMMENDED.items()})}),
+           "new_23tg": (New, {"tuning": FilterTuning(gyro_bias_states=True, torque_gain_states=True,
                                                      mag_bias_states=True, wind_states=True,
                                                      **{"process_" + k: v for k, v in RECOMMENDED.items()})})}
     rows = record_flight(a.steps)
@@ -98,7 +102,8 @@ def main(argv=None) -> int:
     print(f"  GPS position zero at half time: baseline {med['old_gps']:6.1f} us, this revision "
           f"{med['new_gps']:6.1f} us (rollback + dead reckoning; baseline does not see it)")
     for k, label in (("new_18", "18 states (gyro + mag bias)"), ("new_25", "25 states (every block)"),
-                     ("new_21af", "21 states + airframe model")):
+                     ("new_23af", "23 states + airframe model"),
+                     ("new_23tg", "23 + airframe, torque gains")):
         r = [x / n for x, n in zip(res[k], res["new"])]
         print(f"  this revision, {label:<27s}: {med[k]:6.1f} us   / 12 states {statistics.median(r):.3f}")
     return 0
