@@ -270,7 +270,9 @@ class CEKF:
             self._set_phi_constants(dt_s)
         try:
             ob = model.omega_bar(u1, u2, u3, u4)
-            self._u0 = (u1, u2, u3, u4)
+            if self._kt is not None:      # the input applied at the step's start (before the lag moves it)
+                ua = self.u_applied
+                d_tau = self._torque_drive((u1, u2, u3, u4) if ua is None else ua)
             if self._aero is not None:
                 s = self._predict_airframe(s, (u1, u2, u3, u4), ob, dt_s)
             else:
@@ -287,7 +289,7 @@ class CEKF:
         if self._additive:
             s = self._disturb(list(s), dt_s)
         if self._kt is not None:
-            s = self._torque_gain(list(s), dt_s)
+            s = self._torque_gain(list(s), d_tau, dt_s)
         x[:] = s
         if not -math.pi <= s[2] < math.pi:    # wrap psi only when it leaves [-pi, pi): no round-off otherwise
             x[2] = wrap_angle(s[2])
@@ -319,7 +321,6 @@ class CEKF:
             if ua[4] == 1.0:
                 u0 = (ua[0], ua[1], ua[2], ua[3])
                 ob = self.model.omega_bar(*u0)
-                self._u0 = u0
         wind = _STILL_AIR
         sa = s
         if self._wind is not None:
@@ -416,16 +417,18 @@ class CEKF:
                 s[9 + i] += dt_s * a
         return s
 
-    def _torque_gain(self, s: list, dt_s: float) -> list:
+    def _torque_drive(self, u) -> tuple:
+        """eq. (1)'s torque terms (b1 u2, b2 u3, b3 u4) [rad/s^2] of the input ``u`` (4,)."""
+        b1, b2, b3 = self._b_torque
+        return (b1 * u[1], b2 * u[2], b3 * u[3])
+
+    def _torque_gain(self, s: list, d: tuple, dt_s: float) -> list:
         """The torque-gain states' share of the step, added to the RK4 result ``s`` (12 floats):
-        the angular acceleration k_tau * (b1 u2, b2 u3, b3 u4) of eq. (1)'s torque terms, held
-        over the step at the input applied at its start, as (Ts^2 / 2 a, Ts a) on (eta, eta_dot);
-        and its exact derivatives in Phi's k_tau columns."""
+        the angular acceleration k_tau * ``d`` (:meth:`_torque_drive` of the input applied at the
+        step's start), held over the step, as (Ts^2 / 2 a, Ts a) on (eta, eta_dot); and its
+        exact derivatives in Phi's k_tau columns."""
         kt = self._kt
         k = self._x[kt:kt + 3].tolist()
-        u = self._u0
-        b1, b2, b3 = self._b_torque
-        d = (b1 * u[1], b2 * u[2], b3 * u[3])        # eq. (1)'s torque terms [rad/s^2]
         h2 = 0.5 * dt_s * dt_s
         for i in range(3):
             a = k[i] * d[i]
