@@ -198,3 +198,71 @@ def test_slave_parameters_reach_the_core_and_its_outputs():
     assert [a.torque_gain_x_hat, a.torque_gain_y_hat, a.torque_gain_z_hat] == list(k1)
     assert a.torque_gain_x_hat != 0.0                        # learning after 1 s
     assert make_slave().torque_gain_x_hat == 0.0
+
+
+# ------------------------------------------------------------------ every inverse-inertia term
+@pytest.mark.parametrize("airframe", [Airframe(), Airframe(rotor_drag_kd=1e-4, tau_motor_s=0.02)],
+                         ids=["paper-model", "airframe-lag"])
+def test_all_terms_prediction_and_its_phi(airframe):
+    """torque_gain_all_terms: the added angular acceleration is k_tau times every term of eq. (1)
+    divided by an inertia (a2 p^2 + a3 Omega_bar q + b1 u2, ...), at the step's start; Phi's k_tau
+    columns and the k_tau d(d)/d(rates) it adds to the rate columns are the central differences of
+    that term (the prediction with k_tau less the same prediction with k_tau = 0)."""
+    model = QuadrotorModel()
+    stack = MeasurementStack(CEKF1_CHANNELS, None, "body", layout=LAY)
+    u = (4.9, 0.03, -0.02, 0.004)
+    x0 = _x0(8)
+    x0[3:6] = (2.5, -1.8, 1.2)          # chattering-size rates [rad/s]: the friction and gyroscopic terms count
+
+    def filt(v):
+        f = CEKF(model, stack, np.zeros(LAY.n), v, 1e-3, airframe, torque_gain_all_terms=True)
+        f.predict(u, TS)
+        return f
+
+    def term(v):
+        k0 = np.concatenate([v[:12], np.zeros(3)])
+        return filt(v).x - filt(k0).x
+
+    f, f0 = filt(x0), filt(np.concatenate([x0[:12], np.zeros(3)]))
+    c = model.params.coefficients()
+    ob = model.omega_bar(*u)
+    p, q, r = x0[3:6]
+    d = np.array([c[1] * p * p + c[2] * ob * q + c[11] * u[1],
+                  c[4] * q * q + c[5] * ob * p + c[12] * u[2],
+                  c[7] * r * r + c[13] * u[3]])
+    dt = term(x0)
+    np.testing.assert_allclose(dt[3:6], TS * x0[12:15] * d, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(dt[0:3], 0.5 * TS * TS * x0[12:15] * d, rtol=1e-6, atol=1e-15)
+    # the friction and gyroscopic terms are not small beside b u at these rates
+    d_u = np.array([c[11] * u[1], c[12] * u[2], c[13] * u[3]])
+    assert np.all(np.abs(d - d_u) > 0.05 * np.abs(d_u))
+    fd = central_jacobian(term, x0, eps=1e-6)
+    np.testing.assert_allclose(f._Phi[:, 12:15], fd[:, 12:15], rtol=1e-6, atol=1e-10)
+    np.testing.assert_allclose((f._Phi - f0._Phi)[:6, 3:6], fd[:6, 3:6], rtol=1e-6, atol=1e-10)
+    # a second step: the constant entries Phi[0:3, 3:6] = Ts I are not accumulated into
+    x1 = f.x.copy()
+    f.predict(u, TS)
+    g = filt(x1)
+    np.testing.assert_allclose(f._Phi, g._Phi, rtol=1e-12, atol=1e-15)
+
+
+def test_all_terms_are_a_uniform_inertia_error():
+    """With every term, k_tau = 1 / f - 1 is exactly a vehicle f times heavier in inertia: eq. (1)'s
+    angular accelerations of the scaled vehicle are the model's plus k_tau * d, to round-off; with
+    the input terms alone the friction and gyroscopic parts are left out."""
+    f_i = 1.08
+    model, truth = QuadrotorModel(), QuadrotorModel(QuadrotorModel().params.scaled(inertia=f_i))
+    stack = MeasurementStack(CEKF1_CHANNELS, None, "body", layout=LAY)
+    x = _x0(9)
+    x[3:6] = (2.0, -1.5, 0.8)
+    u = np.array((4.9, 0.03, -0.02, 0.004))
+    k = 1.0 / f_i - 1.0
+    want = truth.f(x[:12], u)[3:6] - model.f(x[:12], u)[3:6]
+    for all_terms in (True, False):
+        filt = CEKF(model, stack, np.zeros(LAY.n), np.concatenate([x[:12], [k] * 3]), 1e-3,
+                    torque_gain_all_terms=all_terms)
+        got = k * np.array(filt._torque_drive(tuple(u), *x[3:6]))
+        if all_terms:
+            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+        else:
+            assert np.max(np.abs(got - want)) > 1e-3

@@ -239,13 +239,13 @@ def resolve_r(r_preset: str, noise_profile: str, given: dict,
 
 #: per-step process noise of the augmented blocks (FilterTuning fields), in StateLayout block order
 AUGMENTED_Q: tuple[str, ...] = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag",
-                                "Q_wind", "Q_gyro_scale", "Q_torque_gain")
+                                "Q_wind", "Q_gyro_scale", "Q_torque_gain", "Q_gust")
 #: their initial variances
 #: FilterTuning fields of the process model's airframe (plant_fmu.airframe)
 PROCESS_AIRFRAME: tuple[str, ...] = ("process_rotor_drag_kd", "process_inflow_kz", "process_rotor_radius_m",
                                      "process_tau_motor_s", "process_rotor_k_eta")
 AUGMENTED_P0: tuple[str, ...] = ("P0_gyro_bias", "P0_mag_bias", "P0_dist_torque", "P0_dist_force", "P0_drag",
-                                 "P0_wind", "P0_gyro_scale", "P0_torque_gain")
+                                 "P0_wind", "P0_gyro_scale", "P0_torque_gain", "P0_gust")
 
 
 @dataclass(frozen=True)
@@ -332,6 +332,22 @@ class FilterTuning:
     torque_gain_lookback_s : float
         [s] how long before the gyro's declaration CEKF1's torque gains are taken for CEKF2
         (default 0.5 s: before the faulty readings the detector needed have reached them).
+    torque_gain_all_terms : bool
+        k_tau scales every term of eq. (1) divided by an inertia: the rotor friction (a2 p^2,
+        a5 q^2, a8 r^2) and the gyroscopic terms (a3, a6 Omega_bar) as well as b u (off: b u
+        only, campaigns 77-79).  A uniform inertia error f scales all of them by 1 / f; with b u
+        alone a friction and gyroscopic term 1 - 1 / f off is left, which a filter without the
+        gyro (CEKF2) integrates into the attitude (campaign 82).
+    gust_states : bool
+        Gust states (g_x, g_y) [m/s] (estimator_fmu.states) on top of ``wind_states`` (needed):
+        the drag sees the air velocity xi - (w + g); first-order Gauss-Markov gusts, where the
+        wind is a random walk.
+    Q_gust, P0_gust : float
+        [(m/s)^2] per step and initially.  Defaults 1e-3 and 0.1: a steady-state sigma of
+        sqrt(Q / (1 - exp(-2 Ts / tau))) = 0.32 m/s at Ts = 0.01 s, tau = 2 s (chosen on 77's
+        first 16 draws, whose gusts have 0.5 m/s: 0.5 m/s itself gave a larger p95).
+    gust_state_tau_s : float
+        [s] the gusts' correlation time, > 0 (default 2 s).
     bias_learning_start_s : float
         [s] the bias states (and the scale-factor, wind and torque-gain states) take no correction
         before this time (their Kalman gain rows are zero): while the attitude converges from X0
@@ -393,6 +409,11 @@ class FilterTuning:
     Q_torque_gain: float = 1e-10
     P0_torque_gain: float = 3e-3
     torque_gain_lookback_s: float = 0.5
+    torque_gain_all_terms: bool = False
+    gust_states: bool = False
+    Q_gust: float = 1e-3
+    P0_gust: float = 0.1
+    gust_state_tau_s: float = 2.0
     bias_learning_start_s: float = 5.0
     Q2_cekf2: float = 0.0
     Q2_cekf2_from_s: float = 3.0
@@ -402,10 +423,11 @@ class FilterTuning:
             object.__setattr__(self, name, _nonneg(name, getattr(self, name)))
         for name in ("bias_learning_start_s", "Q2_cekf2", "Q2_cekf2_from_s", "torque_gain_lookback_s"):
             object.__setattr__(self, name, _nonneg(name, getattr(self, name)))
+        object.__setattr__(self, "gust_state_tau_s", _positive("gust_state_tau_s", self.gust_state_tau_s))
         for name in ("R1", "R2", "R3", "R4", "P0") + AUGMENTED_P0:
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
         for name in ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states",
-                     "gyro_scale_states", "torque_gain_states"):
+                     "gyro_scale_states", "torque_gain_states", "gust_states", "torque_gain_all_terms"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ConfigError(name, f"must be True or False, got {getattr(self, name)!r}")
             object.__setattr__(self, name, bool(getattr(self, name)))
@@ -425,6 +447,9 @@ class FilterTuning:
             raise ConfigError("wind_states", "the wind states need rotor drag in the process model "
                               "(process_rotor_drag_kd > 0): without it the wind barely enters the model and "
                               "is not observable")
+        if self.gust_states and not self.wind_states:
+            raise ConfigError("gust_states", "the gust states ride on the wind states (the drag sees w + g): "
+                              "set wind_states = true")
         try:
             x0 = tuple(self.X0)
         except TypeError:
@@ -459,7 +484,8 @@ class FilterTuning:
         """The filters' :class:`~estimator_fmu.states.StateLayout`."""
         from estimator_fmu.states import StateLayout
         return StateLayout(self.gyro_bias_states, self.mag_bias_states, self.disturbance_states,
-                           self.drag_state, self.wind_states, self.gyro_scale_states, self.torque_gain_states)
+                           self.drag_state, self.wind_states, self.gyro_scale_states, self.torque_gain_states,
+                           gust=self.gust_states)
 
     def _blocks(self, prefix: str) -> list[float]:
         """The augmented blocks' ``prefix`` value, once per state of the block."""

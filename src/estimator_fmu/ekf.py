@@ -114,7 +114,8 @@ class CEKF:
     """
 
     def __init__(self, model: QuadrotorModel, stack: MeasurementStack, q_diag, x0, p0=0.1,
-                 airframe: Airframe = NO_AIRFRAME) -> None:
+                 airframe: Airframe = NO_AIRFRAME, gust_tau_s: float = 2.0,
+                 torque_gain_all_terms: bool = False) -> None:
         m = stack.n_rows
         self.model = model
         self.stack = stack
@@ -155,14 +156,28 @@ class CEKF:
         self._d_xi = self.layout.offset("dist_force")
         self._drag = self.layout.offset("drag")
         self._wind = self.layout.offset("wind")
+        self._gust = self.layout.offset("gust")
+        if self._gust is not None and self._wind is None:
+            raise ValueError("gust states need the wind states")
+        self.gust_tau_s = float(gust_tau_s)
+        if not self.gust_tau_s > 0.0:
+            raise ValueError(f"gust_tau_s: must be > 0 s, got {gust_tau_s!r}")
         self._additive = self._d_xi is not None or self._drag is not None
         self._kt = kt = self.layout.offset("torque_gain")
+        #: k_tau scales every inverse-inertia term of eq. (1) (the rotor-friction a2 p^2, a5 q^2,
+        #: a8 r^2 and gyroscopic a3 Omega q, a6 Omega p terms as well as b u), not only b u
+        self.torque_gain_all_terms = bool(torque_gain_all_terms)
         if kt is not None:
             c = model.params.coefficients()
             self._b_torque = (c[11], c[12], c[13])       # b1, b2, b3 of eq. (1) [rad/s^2 per N or N.m]
+            self._a_torque = (c[1], c[2], c[4], c[5], c[7])    # a2, a3, a5, a6, a8 of eq. (1)
             # Phi entries of k_tau's columns: angle rows 0..2 and rate rows 3..5 (one per axis)
             self._kt_flat = np.array([i * n + kt + i for i in range(3)] + [(3 + i) * n + kt + i for i in range(3)],
                                      dtype=np.intp)
+            # with every term: k_tau d(d)/d(rates) in the angle and rate rows' rate columns (3, 4, 5)
+            self._ktr_flat = np.array([r * n + c_ for r, c_ in ((0, 3), (0, 4), (1, 4), (1, 3), (2, 5),
+                                                                 (3, 3), (3, 4), (4, 4), (4, 3), (5, 5))],
+                                      dtype=np.intp)
         #: the process model's airframe effects (plant_fmu.airframe; none by default: eqs. (1)-(4))
         self.airframe = airframe
         self._aero = None
@@ -177,11 +192,14 @@ class CEKF:
             w = self._wind
             # the wind columns: df/dw = -df/dv in the rows that depend on the air velocity
             wind_flat = [] if w is None else [i * n + w + j for i in AF_JAC_ROWS for j in (0, 1)]
-            union = sorted(set(jac) | set(af_flat) | set(wind_flat))
+            g = self._gust
+            gust_flat = [] if g is None else [i * n + g + j for i in AF_JAC_ROWS for j in (0, 1)]
+            union = sorted(set(jac) | set(af_flat) | set(wind_flat) | set(gust_flat))
             self._afu_flat = np.array(union, dtype=np.intp)     # every Phi entry the airframe step puts
             self._afu_jac = np.array([union.index(i) for i in jac], dtype=np.intp)
             self._afu_af = np.array([union.index(i) for i in af_flat], dtype=np.intp)
             self._afu_wind = np.array([union.index(i) for i in wind_flat], dtype=np.intp)
+            self._afu_gust = np.array([union.index(i) for i in gust_flat], dtype=np.intp)
             # the paper's drag a9, a10 (eq. (4)) in df/dv: their share of the wind columns (rows 9, 10)
             c = model.params.coefficients()
             self._wind_const = np.zeros(10)
@@ -243,6 +261,17 @@ class CEKF:
                 for i in range(3):
                     self._Phi[rows + i, d + i] = 0.5 * dt_s * dt_s     # angle / position
                     self._Phi[rows + 3 + i, d + i] = dt_s              # rate / velocity
+        if self._gust is not None:
+            # first-order Gauss-Markov gusts: g_{k+1} = exp(-Ts / tau) g_k + w_k
+            self._gust_decay = a = math.exp(-dt_s / self.gust_tau_s)
+            for i in (0, 1):
+                self._Phi[self._gust + i, self._gust + i] = a
+        if self._kt is not None and self.torque_gain_all_terms:
+            # the constant part of the entries the all-terms gain adds to; those the model's
+            # Jacobian (or the airframe's) puts every step are taken as put
+            put = set(self._phi_flat.tolist()) | (set(self._afu_flat.tolist()) if self._aero is not None else set())
+            self._ktr_put = np.array([i in put for i in self._ktr_flat.tolist()])
+            self._ktr_const = self._Phi.take(self._ktr_flat)
         if self._drag is not None:
             self._drag_base = self._Phi.take(self._drag_flat[:4]).tolist()
         if self._aero is not None:
@@ -272,7 +301,8 @@ class CEKF:
             ob = model.omega_bar(u1, u2, u3, u4)
             if self._kt is not None:      # the input applied at the step's start (before the lag moves it)
                 ua = self.u_applied
-                d_tau = self._torque_drive((u1, u2, u3, u4) if ua is None else ua)
+                u_tau = (u1, u2, u3, u4) if ua is None else ua
+                d_tau = self._torque_drive(u_tau, s[3], s[4], s[5])
             if self._aero is not None:
                 s = self._predict_airframe(s, (u1, u2, u3, u4), ob, dt_s)
             else:
@@ -289,8 +319,11 @@ class CEKF:
         if self._additive:
             s = self._disturb(list(s), dt_s)
         if self._kt is not None:
-            s = self._torque_gain(list(s), d_tau, dt_s)
+            s = self._torque_gain(list(s), d_tau, u_tau, dt_s)
         x[:] = s
+        if self._gust is not None:
+            g = self._gust
+            self._x[g:g + 2] *= self._gust_decay
         if not -math.pi <= s[2] < math.pi:    # wrap psi only when it leaves [-pi, pi): no round-off otherwise
             x[2] = wrap_angle(s[2])
         # eq. (37): P_bar_{k+1} = Phi_k P_hat_k Phi_k^T + Q_k
@@ -325,6 +358,9 @@ class CEKF:
         sa = s
         if self._wind is not None:
             wx, wy = self._x.item(self._wind), self._x.item(self._wind + 1)
+            if self._gust is not None:
+                wx += self._x.item(self._gust)
+                wy += self._x.item(self._gust + 1)
             wind = (wx, wy, 0.0)
             sa = list(s)                                 # the air velocity xi - w: what the drag sees
             sa[9] -= wx
@@ -337,6 +373,8 @@ class CEKF:
         if self._wind is not None:
             # df/dw = -df/dv (velocity columns 9, 10 of the airframe terms, plus a9, a10)
             vals[self._afu_wind] -= dt_s * (extra.reshape(5, 6)[:, 3:5].ravel() + self._wind_const)
+            if self._gust is not None:
+                vals[self._afu_gust] = vals[self._afu_wind]      # the air velocity sees w + g alike
         self._Phi.put(self._afu_flat, vals)
         s, u_end = airframe_rk4(self._aero, tuple(s), u, u0, dt_s, 1, wind)
         if self._lag:
@@ -385,6 +423,8 @@ class CEKF:
             return list(s)
         ua = self.u_applied
         wind = _STILL_AIR if self._wind is None else (self._x.item(self._wind), self._x.item(self._wind + 1), 0.0)
+        if self._gust is not None:
+            wind = (wind[0] + self._x.item(self._gust), wind[1] + self._x.item(self._gust + 1), 0.0)
         for u in inputs:
             s, ua = airframe_rk4(self._aero, tuple(s), u, u if ua is None else ua, dt_s, 1, wind)
         return list(s)
@@ -417,16 +457,28 @@ class CEKF:
                 s[9 + i] += dt_s * a
         return s
 
-    def _torque_drive(self, u) -> tuple:
-        """eq. (1)'s torque terms (b1 u2, b2 u3, b3 u4) [rad/s^2] of the input ``u`` (4,)."""
+    def _torque_drive(self, u, p: float, q: float, r: float) -> tuple:
+        """The terms of eq. (1) that k_tau scales [rad/s^2], for the input ``u`` (4,) and the
+        rates (p, q, r) = eta_dot [rad/s]: the torque terms (b1 u2, b2 u3, b3 u4); with
+        :attr:`torque_gain_all_terms` every term divided by an inertia (a uniform inertia error
+        scales them all; a1, a4, a7 are ratios of inertias):
+        (a2 p^2 + a3 Omega_bar q + b1 u2, a5 q^2 + a6 Omega_bar p + b2 u3, a8 r^2 + b3 u4)."""
         b1, b2, b3 = self._b_torque
-        return (b1 * u[1], b2 * u[2], b3 * u[3])
+        if not self.torque_gain_all_terms:
+            return (b1 * u[1], b2 * u[2], b3 * u[3])
+        a2, a3, a5, a6, a8 = self._a_torque
+        ob = self.model.omega_bar(u[0], u[1], u[2], u[3])       # eq. (3)
+        return (a2 * p * p + a3 * ob * q + b1 * u[1],            # eq. (1), roll
+                a5 * q * q + a6 * ob * p + b2 * u[2],            # eq. (1), pitch
+                a8 * r * r + b3 * u[3])                          # eq. (1), yaw
 
-    def _torque_gain(self, s: list, d: tuple, dt_s: float) -> list:
+    def _torque_gain(self, s: list, d: tuple, u: tuple, dt_s: float) -> list:
         """The torque-gain states' share of the step, added to the RK4 result ``s`` (12 floats):
         the angular acceleration k_tau * ``d`` (:meth:`_torque_drive` of the input applied at the
         step's start), held over the step, as (Ts^2 / 2 a, Ts a) on (eta, eta_dot); and its
-        exact derivatives in Phi's k_tau columns."""
+        exact derivatives in Phi's k_tau columns (with :attr:`torque_gain_all_terms` also in the
+        rates' columns, since ``d`` then depends on the rates: the constant Ts I entries of the
+        angle rows are rebuilt from their cached value each step, not accumulated)."""
         kt = self._kt
         k = self._x[kt:kt + 3].tolist()
         h2 = 0.5 * dt_s * dt_s
@@ -435,6 +487,16 @@ class CEKF:
             s[i] += h2 * a
             s[3 + i] += dt_s * a
         self._Phi.put(self._kt_flat, (h2 * d[0], h2 * d[1], h2 * d[2], dt_s * d[0], dt_s * d[1], dt_s * d[2]))
+        if self.torque_gain_all_terms:
+            # k_tau d(d)/d(p, q, r) at the step's start: the rates' columns of the angle and rate rows
+            a2, a3, a5, a6, a8 = self._a_torque
+            xs = self._xP
+            p, q, r = xs.item(3), xs.item(4), xs.item(5)
+            ob = self.model.omega_bar(u[0], u[1], u[2], u[3])
+            g = (k[0] * 2.0 * a2 * p, k[0] * a3 * ob, k[1] * 2.0 * a5 * q, k[1] * a6 * ob, k[2] * 2.0 * a8 * r)
+            add = np.array([h2 * v for v in g] + [dt_s * v for v in g])
+            base = np.where(self._ktr_put, self._Phi.take(self._ktr_flat), self._ktr_const)
+            self._Phi.put(self._ktr_flat, base + add)
         return s
 
     # ------------------------------------------------------------------ update

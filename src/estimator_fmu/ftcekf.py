@@ -53,7 +53,7 @@ ISOLATION_MARGIN = 0.8
 #: codes of the windowed tests, whose declaration is confirmed by leave-one-out replays
 _WINDOW_CODES = (TEST_CODE["nis_upper"], TEST_CODE["nis_lower"])
 #: Augmented blocks held (zero gain, their P kept in S) until FilterTuning.bias_learning_start_s.
-HELD_BLOCKS: tuple[str, ...] = ("gyro_bias", "gyro_scale", "mag_bias", "wind", "torque_gain")
+HELD_BLOCKS: tuple[str, ...] = ("gyro_bias", "gyro_scale", "mag_bias", "wind", "torque_gain", "gust")
 
 
 class FTCEKF:
@@ -123,9 +123,10 @@ class FTCEKF:
         p0 = tuning.p0()
         af = tuning.process_airframe()
         self.cekf1 = CEKF(self.model, MeasurementStack(CEKF1_CHANNELS, r, tuning.gyro_model, m_e, lay),
-                          q, tuning.X0, p0, af)
+                          q, tuning.X0, p0, af, tuning.gust_state_tau_s, tuning.torque_gain_all_terms)
         self.cekf2 = (CEKF(self.model, MeasurementStack(CEKF2_CHANNELS, r, tuning.gyro_model, m_e, lay),
-                           tuning.q_diag_cekf2(switched=False), tuning.X0, tuning.p0_cekf2(), af)
+                           tuning.q_diag_cekf2(switched=False), tuning.X0, tuning.p0_cekf2(), af,
+                           tuning.gust_state_tau_s, tuning.torque_gain_all_terms)
                       if scenario == "ftcekf" else None)
         if not isinstance(detector, DetectorConfig):
             raise ValueError(f"detector must be a DetectorConfig, got {type(detector).__name__}")
@@ -737,7 +738,8 @@ class FTCEKF:
         ks, j = min(snaps)
         if self._scratch is None:
             f1 = self.cekf1
-            self._scratch = CEKF(self.model, f1.stack, f1.q_diag, f1.x, 1.0, f1.airframe)
+            self._scratch = CEKF(self.model, f1.stack, f1.q_diag, f1.x, 1.0, f1.airframe, f1.gust_tau_s,
+                                 f1.torque_gain_all_terms)
         f = self._scratch
         f.learn_mask = self.cekf1.learn_mask
         boff = self._blk["A"][1]

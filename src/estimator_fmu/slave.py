@@ -55,6 +55,7 @@ _AUG_OUT = {
     "wind": (("wind_x_hat", "wind_y_hat"), "m/s", "horizontal wind (earth frame) w"),
     "torque_gain": (("torque_gain_x_hat", "torque_gain_y_hat", "torque_gain_z_hat"), "1",
                     "torque-gain error k_tau (true inertia I / (1 + k_tau))"),
+    "gust": (("gust_x_hat", "gust_y_hat"), "m/s", "horizontal gust g (earth frame), on top of the wind w"),
 }
 #: FMU parameters of the augmented states: (switch, [(Q name, P0 name, unit, words)])
 _AUG_PARAMS = (
@@ -72,8 +73,12 @@ _AUG_PARAMS = (
     ("wind_states", "horizontal wind states (w_x, w_y), on which the drag acts (needs process_rotor_drag_kd > 0)",
      (("Q_wind", "P0_wind", "m2/s2", "wind"),)),
     ("torque_gain_states", "torque-gain states k_tau, eta_ddot += k_tau (b1 u2, b2 u3, b3 u4) (the inertia's "
-     "error, learned with the gyro; CEKF2 takes CEKF1's when the gyro is declared failed)",
+     "error, learned with the gyro; CEKF2 takes CEKF1's when the gyro is declared failed; "
+     "torque_gain_all_terms: on every inverse-inertia term of eq. (1))",
      (("Q_torque_gain", "P0_torque_gain", "1", "torque gain"),)),
+    ("gust_states", "first-order Gauss-Markov gust states (g_x, g_y), g_{k+1} = exp(-Ts / gust_state_tau_s) g_k "
+     "+ w_k, on top of the wind states (the drag sees w + g; needs wind_states)",
+     (("Q_gust", "P0_gust", "m2/s2", "gust"),)),
 )
 _SIGMA_NAMES = tuple("sigma_" + n for n in STATE_NAMES)
 _DETECTOR = DetectorConfig()
@@ -230,6 +235,12 @@ class FTCEKF(ProjectSlave):
         self.real("torque_gain_lookback_s", "parameter", unit="s", min=0.0, start=_TUNING.torque_gain_lookback_s,
                   description="CEKF2 takes CEKF1's torque-gain states (torque_gain_states) from this long before "
                               "the gyro's declaration [s], before the faulty readings reached them")
+        self.boolean("torque_gain_all_terms", "parameter", start=False,
+                     description="the torque-gain states scale every term of eq. (1) divided by an inertia "
+                                 "(rotor friction a2 p^2, a5 q^2, a8 r^2 and gyroscopic a3, a6 terms as well as "
+                                 "b u), not only the torques b u")
+        self.real("gust_state_tau_s", "parameter", unit="s", min=0.0, start=_TUNING.gust_state_tau_s,
+                  description="correlation time of the gust states (gust_states) [s], > 0")
         for name in PROCESS_AIRFRAME:
             base = name[len("process_"):]
             self.real(name, "parameter", unit=AIRFRAME_UNITS[base], min=0.0, start=getattr(_TUNING, name),
@@ -399,7 +410,9 @@ class FTCEKF(ProjectSlave):
                                    gyro_scale_states=bool(self.gyro_scale_states))
             aug = {"bias_learning_start_s": float(self.bias_learning_start_s), "Q2_cekf2": float(self.Q2_cekf2),
                    "Q2_cekf2_from_s": float(self.Q2_cekf2_from_s),
-                   "torque_gain_lookback_s": float(self.torque_gain_lookback_s)}
+                   "torque_gain_lookback_s": float(self.torque_gain_lookback_s),
+                   "torque_gain_all_terms": bool(self.torque_gain_all_terms),
+                   "gust_state_tau_s": float(self.gust_state_tau_s)}
             aug.update({n: float(getattr(self, n)) for n in PROCESS_AIRFRAME})
             for switch, _words, blocks in _AUG_PARAMS:
                 aug[switch] = bool(getattr(self, switch))

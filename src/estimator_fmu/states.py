@@ -26,7 +26,12 @@ adds optional blocks, appended in this order when switched on:
   eta_ddot += k_tau * (b1 u2, b2 u3, b3 u4), so that the true inertia is I / (1 + k_tau);
   a random walk.  Learned while the gyro sees the rates the torques make; a filter without
   the gyro (CEKF2) takes CEKF1's value when the gyro is declared failed
-  (:class:`~estimator_fmu.ftcekf.FTCEKF`).
+  (:class:`~estimator_fmu.ftcekf.FTCEKF`).  With ``torque_gain_all_terms`` k_tau scales every
+  term of eq. (1) divided by an inertia (the rotor friction a2 p^2, a5 q^2, a8 r^2 and the
+  gyroscopic a3, a6 Omega_bar terms too), so that a uniform inertia error is exactly k_tau;
+* ``gust``: (g_x, g_y) [m/s], horizontal gusts (earth frame) on top of the wind states: the
+  process model's drag sees xi - (w + g); first-order Gauss-Markov, g_{k+1} = exp(-Ts / tau) g_k
+  + w_k (FilterTuning.gust_state_tau_s), where the wind is a random walk.  Needs the wind states.
 
 With every block off the layout is the paper's and the filter takes its 12-state path,
 bit for bit.
@@ -38,13 +43,13 @@ from dataclasses import dataclass
 N_BASE = 12
 #: names of the augmented blocks, in the order they are appended
 BLOCKS: tuple[str, ...] = ("gyro_bias", "gyro_scale", "mag_bias", "dist_torque", "dist_force", "drag", "wind",
-                           "torque_gain")
+                           "torque_gain", "gust")
 #: number of states of each block
 BLOCK_SIZES: dict[str, int] = {"gyro_bias": 3, "gyro_scale": 3, "mag_bias": 3, "dist_torque": 3, "dist_force": 3, "drag": 1,
-                               "wind": 2, "torque_gain": 3}
+                               "wind": 2, "torque_gain": 3, "gust": 2}
 #: unit of each augmented block's states (FMU variable names carry it)
 BLOCK_UNITS: dict[str, str] = {"gyro_bias": "rad/s", "gyro_scale": "1", "mag_bias": "uT", "dist_torque": "rad/s2",
-                               "dist_force": "m/s2", "drag": "1/s", "wind": "m/s", "torque_gain": "1"}
+                               "dist_force": "m/s2", "drag": "1/s", "wind": "m/s", "torque_gain": "1", "gust": "m/s"}
 
 
 @dataclass(frozen=True)
@@ -58,12 +63,14 @@ class StateLayout:
     wind: bool = False
     gyro_scale: bool = False
     torque_gain: bool = False
+    gust: bool = False
 
     def blocks(self) -> tuple[str, ...]:
         """The augmented blocks switched on, in state order."""
         on = {"gyro_bias": self.gyro_bias, "gyro_scale": self.gyro_scale, "mag_bias": self.mag_bias,
               "dist_torque": self.disturbance, "dist_force": self.disturbance, "drag": self.drag,
-              "wind": self.wind, "torque_gain": self.torque_gain}
+              "wind": self.wind, "torque_gain": self.torque_gain,
+              "gust": self.gust}
         return tuple(b for b in BLOCKS if on[b])
 
     @property

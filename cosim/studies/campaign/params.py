@@ -223,6 +223,10 @@ class RunParams:
     #: torque-gain states (the inertia's error, learned with the gyro; CEKF2 takes CEKF1's at the
     #: gyro's declaration)
     torque_gain_states: bool = False
+    #: torque gains on every inverse-inertia term of eq. (1), not only b u (FilterTuning.torque_gain_all_terms)
+    torque_gain_all_terms: bool = False
+    #: Gauss-Markov gust states on top of the wind states (needs wind_states)
+    gust_states: bool = False
     #: once the gyro is declared, a windowed test does not exclude a magnetometer still reading
     #: an Earth-strength field (FaultToleranceConfig.keep_last_attitude)
     keep_last_attitude: bool = False
@@ -246,6 +250,10 @@ class RunParams:
     Q_torque_gain: Optional[float] = None
     P0_torque_gain: Optional[float] = None
     torque_gain_lookback_s: Optional[float] = None
+    #: the gust states' per-step and initial variances [(m/s)^2] and correlation time [s] (None: FilterTuning's)
+    Q_gust: Optional[float] = None
+    P0_gust: Optional[float] = None
+    gust_state_tau_s: Optional[float] = None
     #: the true plant's airframe effects (docs/airframe.md): "off" (the paper's plant) or
     #: "recommended" (plant_fmu.airframe.RECOMMENDED); the four coefficients below override the
     #: preset's value when >= 0 (-1 = the preset's; 0 = that effect off)
@@ -363,7 +371,8 @@ class RunParams:
                             mag_bias_states=self.mag_bias_states, disturbance_states=self.disturbance_states,
                             drag_state=self.drag_state, wind_states=self.wind_states,
                             gyro_scale_states=self.gyro_scale_states,
-                            torque_gain_states=self.torque_gain_states, **aug)
+                            torque_gain_states=self.torque_gain_states, gust_states=self.gust_states,
+                            torque_gain_all_terms=self.torque_gain_all_terms, **aug)
 
     def _real_sensor_settings(self) -> dict:
         """lsb / calibration_s of the tests (None: the estimator fills them from the profile)."""
@@ -499,6 +508,8 @@ class RunParams:
                        wind_states=tun.wind_states, gyro_scale_states=tun.gyro_scale_states,
                        torque_gain_states=tun.torque_gain_states,
                        torque_gain_lookback_s=tun.torque_gain_lookback_s,
+                       torque_gain_all_terms=tun.torque_gain_all_terms, gust_states=tun.gust_states,
+                       gust_state_tau_s=tun.gust_state_tau_s,
                        bias_learning_start_s=tun.bias_learning_start_s,
                        **{n: getattr(tun, n) for n in AUGMENTED_Q + AUGMENTED_P0})
         if tun.Q2_cekf2 > 0.0:
@@ -521,7 +532,8 @@ class RunParams:
 #: RunParams fields whose None means FilterTuning's default
 _AUG_OPTIONAL = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "Q_wind",
                  "Q_gyro_scale", "bias_learning_start_s", "P0_gyro_scale", "P0_wind", "Q2_cekf2",
-                 "Q2_cekf2_from_s", "Q_torque_gain", "P0_torque_gain", "torque_gain_lookback_s")
+                 "Q2_cekf2_from_s", "Q_torque_gain", "P0_torque_gain", "torque_gain_lookback_s",
+                 "Q_gust", "P0_gust", "gust_state_tau_s")
 PARAM_FIELDS = {f.name: f for f in fields(RunParams)}
 _DEFAULTS = RunParams()
 _CHOICES: dict[str, tuple] = {
@@ -534,9 +546,9 @@ _CHOICES: dict[str, tuple] = {
 }
 _POSITIVE = {"smc_attitude_k_over_sigma_1_s", "duration_s", "step_size_s", "mass_factor", "inertia_factor", "gust_tau_s",
              "Q1", "Q2", "Q3", "Q4", "R1", "R2", "R3", "R4", "mu", "rho", "P0_gyro_scale", "P0_wind",
-             "P0_torque_gain"}
+             "P0_torque_gain", "P0_gust", "gust_state_tau_s"}
 _NONNEG = {"Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "Q_wind", "Q_gyro_scale",
-           "bias_learning_start_s", "Q2_cekf2", "Q2_cekf2_from_s", "Q_torque_gain", "torque_gain_lookback_s",
+           "bias_learning_start_s", "Q2_cekf2", "Q2_cekf2_from_s", "Q_torque_gain", "torque_gain_lookback_s", "Q_gust",
            "stop_after_fault_s", "gps_rate_hz", "fault_time_s", "fault2_time_s", "drag_factor", "gust_sigma_m_s",
            "arming_delay_s", "helix_radius_m", "line_speed_m_s", "pfa_lower", "ft_pfa_lower"}
 
@@ -601,7 +613,8 @@ def check_value(name: str, value: Any, where: str) -> Any:
 #: still resumes and --verify-fmu still compares its records.  to_dict keeps every key.
 _HASH_OMIT_AT_DEFAULT = (("airframe",) + AIRFRAME_OVERRIDES
                          + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states",
-                            "gyro_scale_states", "torque_gain_states", "keep_last_attitude", "estimator_airframe",
+                            "gyro_scale_states", "torque_gain_states", "gust_states", "torque_gain_all_terms",
+                            "keep_last_attitude", "estimator_airframe",
                             "smc_attitude_k_over_sigma_1_s",
                             "ft_window_gps_pos")
                          + _AUG_OPTIONAL)
