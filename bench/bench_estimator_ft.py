@@ -76,6 +76,10 @@ def main(argv=None) -> int:
                                                      **{"process_" + k: v for k, v in RECOMMENDED.items()})}),
            "new_23tg": (New, {"tuning": FilterTuning(gyro_bias_states=True, torque_gain_states=True,
                                                      mag_bias_states=True, wind_states=True,
+                                                     **{"process_" + k: v for k, v in RECOMMENDED.items()})}),
+           "new_25tg": (New, {"tuning": FilterTuning(gyro_bias_states=True, torque_gain_states=True,
+                                                     torque_gain_all_terms=True, gust_states=True,
+                                                     mag_bias_states=True, wind_states=True,
                                                      **{"process_" + k: v for k, v in RECOMMENDED.items()})})}
     rows = record_flight(a.steps)
     faulty = with_gps_failure(rows, a.steps // 2)
@@ -103,7 +107,8 @@ def main(argv=None) -> int:
           f"{med['new_gps']:6.1f} us (rollback + dead reckoning; baseline does not see it)")
     for k, label in (("new_18", "18 states (gyro + mag bias)"), ("new_25", "25 states (every block)"),
                      ("new_23af", "23 states + airframe model"),
-                     ("new_23tg", "23 + airframe, torque gains")):
+                     ("new_23tg", "23 + airframe, torque gains"),
+                     ("new_25tg", "25: all-term gains + gusts")):
         r = [x / n for x, n in zip(res[k], res["new"])]
         print(f"  this revision, {label:<27s}: {med[k]:6.1f} us   / 12 states {statistics.median(r):.3f}")
     return 0
