@@ -423,7 +423,7 @@ class CEKF:
             return list(s)
         ua = self.u_applied
         wind = _STILL_AIR if self._wind is None else (self._x.item(self._wind), self._x.item(self._wind + 1), 0.0)
-        if self._gust is not None:
+        if self._gust is not None:       # the gust held over the (latency-long) horizon
             wind = (wind[0] + self._x.item(self._gust), wind[1] + self._x.item(self._gust + 1), 0.0)
         for u in inputs:
             s, ua = airframe_rk4(self._aero, tuple(s), u, u if ua is None else ua, dt_s, 1, wind)
