@@ -251,7 +251,8 @@ class FTCEKF(ProjectSlave):
                          description=f"augment both filters with {words} (estimator_fmu.states); off in the paper")
             for qn, pn, unit, what in blocks:
                 self.real(qn, "parameter", unit=unit, min=0.0, start=getattr(_TUNING, qn),
-                          description=f"{what}: random-walk variance per filter period, >= 0 (with {switch})")
+                          description=f"{what}: {'driving-noise' if qn == 'Q_gust' else 'random-walk'} variance per "
+                                      f"filter period, >= 0 (with {switch})")
                 self.real(pn, "parameter", unit=unit, min=0.0, start=getattr(_TUNING, pn),
                           description=f"{what}: initial variance (initial estimate 0), > 0 (with {switch})")
         for i, (name, unit, desc) in enumerate(zip(STATE_NAMES, STATE_UNITS, STATE_DESCRIPTIONS)):
