@@ -261,7 +261,7 @@ def test_all_terms_are_a_uniform_inertia_error():
     for all_terms in (True, False):
         filt = CEKF(model, stack, np.zeros(LAY.n), np.concatenate([x[:12], [k] * 3]), 1e-3,
                     torque_gain_all_terms=all_terms)
-        got = k * np.array(filt._torque_drive(tuple(u), *x[3:6]))
+        got = k * np.array(filt._torque_drive(tuple(u), *x[3:6])[0])
         if all_terms:
             np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
         else:

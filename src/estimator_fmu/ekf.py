@@ -270,8 +270,11 @@ class CEKF:
             # the constant part of the entries the all-terms gain adds to; those the model's
             # Jacobian (or the airframe's) puts every step are taken as put
             put = set(self._phi_flat.tolist()) | (set(self._afu_flat.tolist()) if self._aero is not None else set())
-            self._ktr_put = np.array([i in put for i in self._ktr_flat.tolist()])
-            self._ktr_const = self._Phi.take(self._ktr_flat)
+            idx = self._ktr_flat.tolist()
+            # the angle rows' entries are constant (Ts I), the rate rows' put by the model every step
+            if any(i in put for i in idx[:5]) or not all(i in put for i in idx[5:]):
+                raise RuntimeError("torque_gain_all_terms: Phi's rate-column entries are not laid out as assumed")
+            self._ktr_const = self._Phi.take(self._ktr_flat[:5]).tolist()
         if self._drag is not None:
             self._drag_base = self._Phi.take(self._drag_flat[:4]).tolist()
         if self._aero is not None:
@@ -301,8 +304,7 @@ class CEKF:
             ob = model.omega_bar(u1, u2, u3, u4)
             if self._kt is not None:      # the input applied at the step's start (before the lag moves it)
                 ua = self.u_applied
-                u_tau = (u1, u2, u3, u4) if ua is None else ua
-                d_tau = self._torque_drive(u_tau, s[3], s[4], s[5])
+                d_tau = self._torque_drive((u1, u2, u3, u4) if ua is None else ua, s[3], s[4], s[5])
             if self._aero is not None:
                 s = self._predict_airframe(s, (u1, u2, u3, u4), ob, dt_s)
             else:
@@ -319,7 +321,7 @@ class CEKF:
         if self._additive:
             s = self._disturb(list(s), dt_s)
         if self._kt is not None:
-            s = self._torque_gain(list(s), d_tau, u_tau, dt_s)
+            s = self._torque_gain(list(s), d_tau, dt_s)
         x[:] = s
         if self._gust is not None:
             g = self._gust
@@ -459,26 +461,32 @@ class CEKF:
 
     def _torque_drive(self, u, p: float, q: float, r: float) -> tuple:
         """The terms of eq. (1) that k_tau scales [rad/s^2], for the input ``u`` (4,) and the
-        rates (p, q, r) = eta_dot [rad/s]: the torque terms (b1 u2, b2 u3, b3 u4); with
-        :attr:`torque_gain_all_terms` every term divided by an inertia (a uniform inertia error
-        scales them all; a1, a4, a7 are ratios of inertias):
-        (a2 p^2 + a3 Omega_bar q + b1 u2, a5 q^2 + a6 Omega_bar p + b2 u3, a8 r^2 + b3 u4)."""
+        rates (p, q, r) = eta_dot [rad/s], and their rate derivatives: ``(d, dd)``.
+
+        ``d`` is the torque terms (b1 u2, b2 u3, b3 u4); with :attr:`torque_gain_all_terms`
+        every term divided by an inertia (a uniform inertia error scales them all; a1, a4, a7
+        are ratios of inertias): (a2 p^2 + a3 Omega_bar q + b1 u2, a5 q^2 + a6 Omega_bar p +
+        b2 u3, a8 r^2 + b3 u4), and ``dd`` the (p, q, r, Omega_bar) it was taken at, for the
+        derivatives (None with the torque terms alone, which do not depend on the rates)."""
         b1, b2, b3 = self._b_torque
         if not self.torque_gain_all_terms:
-            return (b1 * u[1], b2 * u[2], b3 * u[3])
+            return (b1 * u[1], b2 * u[2], b3 * u[3]), None
         a2, a3, a5, a6, a8 = self._a_torque
         ob = self.model.omega_bar(u[0], u[1], u[2], u[3])       # eq. (3)
-        return (a2 * p * p + a3 * ob * q + b1 * u[1],            # eq. (1), roll
-                a5 * q * q + a6 * ob * p + b2 * u[2],            # eq. (1), pitch
-                a8 * r * r + b3 * u[3])                          # eq. (1), yaw
+        return ((a2 * p * p + a3 * ob * q + b1 * u[1],           # eq. (1), roll
+                 a5 * q * q + a6 * ob * p + b2 * u[2],           # eq. (1), pitch
+                 a8 * r * r + b3 * u[3]),                        # eq. (1), yaw
+                (p, q, r, ob))
 
-    def _torque_gain(self, s: list, d: tuple, u: tuple, dt_s: float) -> list:
+    def _torque_gain(self, s: list, drive: tuple, dt_s: float) -> list:
         """The torque-gain states' share of the step, added to the RK4 result ``s`` (12 floats):
-        the angular acceleration k_tau * ``d`` (:meth:`_torque_drive` of the input applied at the
-        step's start), held over the step, as (Ts^2 / 2 a, Ts a) on (eta, eta_dot); and its
-        exact derivatives in Phi's k_tau columns (with :attr:`torque_gain_all_terms` also in the
-        rates' columns, since ``d`` then depends on the rates: the constant Ts I entries of the
-        angle rows are rebuilt from their cached value each step, not accumulated)."""
+        the angular acceleration k_tau * d (``drive`` = :meth:`_torque_drive` at the input
+        applied at the step's start), held over the step, as (Ts^2 / 2 a, Ts a) on (eta,
+        eta_dot); and its exact derivatives in Phi's k_tau columns (with
+        :attr:`torque_gain_all_terms` also in the rates' columns, since d then depends on the
+        rates: the angle rows' constant Ts I entries from their cached value each step, the
+        rate rows' on top of the model's Jacobian just put)."""
+        d, dd = drive
         kt = self._kt
         k = self._x[kt:kt + 3].tolist()
         h2 = 0.5 * dt_s * dt_s
@@ -487,16 +495,14 @@ class CEKF:
             s[i] += h2 * a
             s[3 + i] += dt_s * a
         self._Phi.put(self._kt_flat, (h2 * d[0], h2 * d[1], h2 * d[2], dt_s * d[0], dt_s * d[1], dt_s * d[2]))
-        if self.torque_gain_all_terms:
+        if dd is not None:
             # k_tau d(d)/d(p, q, r) at the step's start: the rates' columns of the angle and rate rows
             a2, a3, a5, a6, a8 = self._a_torque
-            xs = self._xP
-            p, q, r = xs.item(3), xs.item(4), xs.item(5)
-            ob = self.model.omega_bar(u[0], u[1], u[2], u[3])
+            p, q, r, ob = dd
             g = (k[0] * 2.0 * a2 * p, k[0] * a3 * ob, k[1] * 2.0 * a5 * q, k[1] * a6 * ob, k[2] * 2.0 * a8 * r)
-            add = np.array([h2 * v for v in g] + [dt_s * v for v in g])
-            base = np.where(self._ktr_put, self._Phi.take(self._ktr_flat), self._ktr_const)
-            self._Phi.put(self._ktr_flat, base + add)
+            rate_rows = self._Phi.take(self._ktr_flat[5:]).tolist()
+            self._Phi.put(self._ktr_flat, [c + h2 * v for c, v in zip(self._ktr_const, g)]
+                          + [c + dt_s * v for c, v in zip(rate_rows, g)])
         return s
 
     # ------------------------------------------------------------------ update

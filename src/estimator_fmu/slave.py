@@ -57,28 +57,28 @@ _AUG_OUT = {
                     "torque-gain error k_tau (true inertia I / (1 + k_tau))"),
     "gust": (("gust_x_hat", "gust_y_hat"), "m/s", "horizontal gust g (earth frame), on top of the wind w"),
 }
-#: FMU parameters of the augmented states: (switch, [(Q name, P0 name, unit, words)])
+#: FMU parameters of the augmented states: (switch, [(Q name, P0 name, unit, words, kind of process noise)])
 _AUG_PARAMS = (
     ("gyro_bias_states", "gyro bias states b_g (a 15-state filter with the 12 of the paper)",
-     (("Q_gyro_bias", "P0_gyro_bias", "rad2/s2", "gyro bias"),)),
+     (("Q_gyro_bias", "P0_gyro_bias", "rad2/s2", "gyro bias", "random-walk"),)),
     ("gyro_scale_states", "gyroscope scale-factor states k_g, z_gyro = (1 + k_g) W eta_dot + b_g",
-     (("Q_gyro_scale", "P0_gyro_scale", "1", "gyro scale factor"),)),
+     (("Q_gyro_scale", "P0_gyro_scale", "1", "gyro scale factor", "random-walk"),)),
     ("mag_bias_states", "magnetometer hard-iron offset states b_m",
-     (("Q_mag_bias", "P0_mag_bias", "uT2", "magnetometer offset"),)),
+     (("Q_mag_bias", "P0_mag_bias", "uT2", "magnetometer offset", "random-walk"),)),
     ("disturbance_states", "disturbance states: unmodelled angular (d_eta) and linear (d_xi) accelerations",
-     (("Q_dist_torque", "P0_dist_torque", "rad2/s4", "angular-acceleration disturbance"),
-      ("Q_dist_force", "P0_dist_force", "m2/s4", "acceleration disturbance"))),
+     (("Q_dist_torque", "P0_dist_torque", "rad2/s4", "angular-acceleration disturbance", "random-walk"),
+      ("Q_dist_force", "P0_dist_force", "m2/s4", "acceleration disturbance", "random-walk"))),
     ("drag_state", "a horizontal drag state c_d, xi_dot += -c_d (x_dot, y_dot, 0) (rotor drag)",
-     (("Q_drag", "P0_drag", "1/s2", "drag"),)),
+     (("Q_drag", "P0_drag", "1/s2", "drag", "random-walk"),)),
     ("wind_states", "horizontal wind states (w_x, w_y), on which the drag acts (needs process_rotor_drag_kd > 0)",
-     (("Q_wind", "P0_wind", "m2/s2", "wind"),)),
+     (("Q_wind", "P0_wind", "m2/s2", "wind", "random-walk"),)),
     ("torque_gain_states", "torque-gain states k_tau, eta_ddot += k_tau (b1 u2, b2 u3, b3 u4) (the inertia's "
      "error, learned with the gyro; CEKF2 takes CEKF1's when the gyro is declared failed; "
      "torque_gain_all_terms: on every inverse-inertia term of eq. (1))",
-     (("Q_torque_gain", "P0_torque_gain", "1", "torque gain"),)),
+     (("Q_torque_gain", "P0_torque_gain", "1", "torque gain", "random-walk"),)),
     ("gust_states", "first-order Gauss-Markov gust states (g_x, g_y), g_{k+1} = exp(-Ts / gust_state_tau_s) g_k "
      "+ w_k, on top of the wind states (the drag sees w + g; needs wind_states)",
-     (("Q_gust", "P0_gust", "m2/s2", "gust"),)),
+     (("Q_gust", "P0_gust", "m2/s2", "gust", "Gauss-Markov driving-noise"),)),
 )
 _SIGMA_NAMES = tuple("sigma_" + n for n in STATE_NAMES)
 _DETECTOR = DetectorConfig()
@@ -249,10 +249,9 @@ class FTCEKF(ProjectSlave):
         for switch, words, blocks in _AUG_PARAMS:
             self.boolean(switch, "parameter", start=False,
                          description=f"augment both filters with {words} (estimator_fmu.states); off in the paper")
-            for qn, pn, unit, what in blocks:
+            for qn, pn, unit, what, kind in blocks:
                 self.real(qn, "parameter", unit=unit, min=0.0, start=getattr(_TUNING, qn),
-                          description=f"{what}: {'driving-noise' if qn == 'Q_gust' else 'random-walk'} variance per "
-                                      f"filter period, >= 0 (with {switch})")
+                          description=f"{what}: {kind} variance per filter period, >= 0 (with {switch})")
                 self.real(pn, "parameter", unit=unit, min=0.0, start=getattr(_TUNING, pn),
                           description=f"{what}: initial variance (initial estimate 0), > 0 (with {switch})")
         for i, (name, unit, desc) in enumerate(zip(STATE_NAMES, STATE_UNITS, STATE_DESCRIPTIONS)):
@@ -417,7 +416,7 @@ class FTCEKF(ProjectSlave):
             aug.update({n: float(getattr(self, n)) for n in PROCESS_AIRFRAME})
             for switch, _words, blocks in _AUG_PARAMS:
                 aug[switch] = bool(getattr(self, switch))
-                for qn, pn, _unit, _what in blocks:
+                for qn, pn, _unit, _what, _kind in blocks:
                     aug[qn], aug[pn] = float(getattr(self, qn)), float(getattr(self, pn))
             tuning = FilterTuning(Q1=q[0], Q2=q[1], Q3=q[2], Q4=q[3], R1=r[0], R2=r[1], R3=r[2], R4=r[3],
                                   X0=tuple(float(getattr(self, n + "0_hat")) for n in STATE_NAMES),
