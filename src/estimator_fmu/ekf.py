@@ -323,9 +323,6 @@ class CEKF:
         if self._kt is not None:
             s = self._torque_gain(list(s), d_tau, dt_s)
         x[:] = s
-        if self._gust is not None:
-            g = self._gust
-            self._x[g:g + 2] *= self._gust_decay
         if not -math.pi <= s[2] < math.pi:    # wrap psi only when it leaves [-pi, pi): no round-off otherwise
             x[2] = wrap_angle(s[2])
         # eq. (37): P_bar_{k+1} = Phi_k P_hat_k Phi_k^T + Q_k
@@ -379,6 +376,9 @@ class CEKF:
                 vals[self._afu_gust] = vals[self._afu_wind]      # the air velocity sees w + g alike
         self._Phi.put(self._afu_flat, vals)
         s, u_end = airframe_rk4(self._aero, tuple(s), u, u0, dt_s, 1, wind)
+        if self._gust is not None:      # (gusts need the wind states, which need this airframe path)
+            gi = self._gust
+            self._x[gi:gi + 2] *= self._gust_decay
         if self._lag:
             self._xP[-5:] = u_end + (1.0,)
         return s
