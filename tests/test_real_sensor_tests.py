@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.special import chdtri, gammaincinv
 
-from estimator_fmu.calibration import (NisCalibration, repeat_probability, stuck_run_length,
-                                       window_thresholds)
+from estimator_fmu.calibration import (NisCalibration, joint_stuck_run_length, repeat_probability,
+                                       stuck_run_length, window_thresholds)
 from estimator_fmu.config import DetectorConfig, SensorTestConfig, resolve_profile_tests
 from estimator_fmu.detector import GyroFaultDetector
 from estimator_fmu.monitor import SensorMonitor
@@ -71,6 +71,71 @@ def test_stuck_run_length_holds_its_false_alarm_probability():
     assert rate(n) <= pfa * 1.2
     assert rate(n - 1) > 0.8 * pfa
     assert stuck_run_length(1e-6, 1.0, 1e-9) == 0          # noise far below an LSB: no stuck check
+
+
+def test_joint_stuck_run_length_holds_its_false_alarm_probability():
+    """All three axes of a healthy quantized sensor repeating at once (sigma = LSB, the worst
+    offset): runs of the joint length occur at most at the stated rate, one sample shorter more
+    often; the joint length is shorter than the per-axis one."""
+    pfa = 1e-3
+    n = joint_stuck_run_length(1.0, 1.0, pfa)
+    assert 2 <= n < stuck_run_length(1.0, 1.0, pfa)
+    rng = np.random.default_rng(12)
+    m = 400_000
+    q = np.round(rng.standard_normal((m, 3)))
+    run = np.ones((m, 3), dtype=int)
+    for k in range(1, m):
+        run[k] = np.where(q[k] == q[k - 1], run[k - 1] + 1, 1)
+    rate = lambda length: float(np.mean((run >= length).all(axis=1)))   # noqa: E731
+    assert rate(n) <= pfa * 1.2
+    assert rate(n - 1) > 0.8 * pfa
+    assert joint_stuck_run_length(1e-6, 1.0, 1e-9) == 0    # noise far below an LSB: no check
+    assert joint_stuck_run_length(1.0, 0.0, 1e-9) == 2     # unquantized: a float never repeats
+
+
+@pytest.mark.parametrize("axes", ["xyz", "x"])
+def test_a_total_failure_is_declared_at_the_joint_run_before_the_calibration_ends(axes):
+    """A realistic quantized gyro in a hover, dead at 5 s, with the NIS calibration still running
+    (20 s): a zero output on every axis is declared at the joint run length (4 codes, not 9);
+    one axis stuck, at the per-axis length.  No declaration before the fault."""
+    p = NOISE_PROFILES["realistic"]
+    cfg = DetectorConfig(arming_delay_s=0.0, calibration_s=20.0, lsb=p.gyro_lsb_rad_s,
+                         noise_std=p.sigma_gyro_rad_s)
+    det = GyroFaultDetector(cfg)
+    assert det.joint_stuck_count == 4 and det.stuck_count == 9
+    rng = np.random.default_rng(3)
+    k0 = 500
+    for k in range(1000):
+        z = [quantize(1e-3 + p.sigma_gyro_rad_s * rng.standard_normal(), p.gyro_lsb_rad_s) for _ in range(3)]
+        if k >= k0:
+            for i in range(3):
+                if "xyz"[i] in axes:
+                    z[i] = 0.0
+        if det.step(k * 0.01, z, [0.0, 0.0, 0.0], S3, None):
+            break
+    assert det.fault_flag and det.reason == "stuck"
+    run = det.joint_stuck_count if axes == "xyz" else det.stuck_count
+    assert k == k0 + run - 1 + cfg.persistence - 1
+
+
+def test_monitor_declares_a_dead_magnetometer_at_the_joint_run():
+    """The per-sensor monitor's joint check: a realistic magnetometer frozen on every axis is
+    declared at the joint run length, shorter than the per-axis one."""
+    p = NOISE_PROFILES["realistic"]
+    cfg = SensorTestConfig(lsb=p.mag_lsb_uT, noise_std=p.sigma_mag_uT)
+    mon = SensorMonitor("mag", cfg, 0.0)
+    assert 0 < mon.joint_stuck_count < mon.stuck_count
+    rng = np.random.default_rng(4)
+    z0, last, k0 = (20.0, 1.0, -40.0), None, 300
+    for k in range(600):
+        z = tuple(quantize(v + p.sigma_mag_uT * rng.standard_normal(), p.mag_lsb_uT) for v in z0)
+        if k >= k0:
+            z = last
+        last = z
+        if mon.step(k * 0.01, z, 3.0) > 0:
+            break
+    assert mon.fault and mon.test_code == 3
+    assert k == k0 - 1 + mon.joint_stuck_count - 1 + cfg.persistence - 1
 
 
 def _chi2_3(rng, n, scale=1.0):

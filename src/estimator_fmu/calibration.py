@@ -59,6 +59,14 @@ The run length n that fails the test is the smallest with 3 max_u p_n(u) <= stuc
 probability per sample.  When p is so close to 1 that no run length works
 (noise far below one LSB: a healthy sensor at rest shows one code for ever), the
 stuck check is off and :func:`stuck_run_length` returns 0.
+
+A total failure (a zero output, a frozen sensor) repeats **every** axis at once, and the
+axes' noises are independent: all three repeat n codes together with probability at most
+(max_u p_n(u))^3, so the joint run length, the smallest n with (max_u p_n(u))^3 <= stuck_pfa
+(:func:`joint_stuck_run_length`), is a third or so of the per-axis one (the ``realistic``
+gyro, 6.6 LSB of noise: 4 codes against 9).  Both checks run; the joint one declares a
+total failure sooner, and it needs no NIS calibration: before the calibration's end (20 s
+after arming) the stuck checks are a quantized sensor's only fast test.
 """
 from __future__ import annotations
 
@@ -211,6 +219,40 @@ def stuck_run_length(noise_std: float, lsb: float, stuck_pfa: float, axes: int =
         else:
             lo = mid
     return max(2, hi)
+
+
+def joint_stuck_run_length(noise_std: float, lsb: float, stuck_pfa: float) -> int:
+    """Smallest run n of identical codes on all three axes at once with
+    :func:`run_probability` ** 3 <= ``stuck_pfa`` (module docstring): independent noise per
+    axis, each at its worst offset; 0 when none up to :data:`MAX_STUCK_RUN`."""
+    if lsb <= 0.0:
+        return 2
+    if noise_std <= 0.0:
+        return 0
+    prob = _run_probability_fn(noise_std, lsb)
+    if prob(MAX_STUCK_RUN) ** 3 > stuck_pfa:
+        return 0
+    lo, hi = 1, MAX_STUCK_RUN
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if prob(mid) ** 3 <= stuck_pfa:
+            hi = mid
+        else:
+            lo = mid
+    return max(2, hi)
+
+
+def effective_joint_stuck_count(cfg) -> int:
+    """The joint (all three axes) stuck run length a test config flies, 0 when it adds nothing
+    to :func:`effective_stuck_count`: the check off, the readings unquantized (a float never
+    repeats, the per-axis run is already the shortest) or the joint run no shorter.  Never
+    below the config's ``stuck_count`` (a lower bound, as for the per-axis run)."""
+    per_axis = effective_stuck_count(cfg)
+    if per_axis == 0 or not cfg.lsb:
+        return 0
+    n = joint_stuck_run_length(cfg.noise_std, cfg.lsb, cfg.stuck_pfa)
+    n = 0 if n == 0 else max(cfg.stuck_count, n)
+    return n if 0 < n < per_axis else 0
 
 
 def effective_stuck_count(cfg) -> int:

@@ -57,8 +57,9 @@ every process that loads the FMU):
   least a healthy gyro gives against the current S;
 
 plus a stuck-output check: a dead sensor repeats bit-identical values, so
-``stuck_count`` consecutive identical readings on any axis fail the test (readings at
-the gyro's range, ``saturation``, excepted: a rate past the range repeats the clip value;
+``stuck_count`` consecutive identical readings on any axis fail the test (on a quantized
+gyro a longer run, and a shorter one on all three axes at once: estimator_fmu.calibration;
+readings at the gyro's range, ``saturation``, excepted: a rate past the range repeats the clip value;
 in a realistic figure-8 the SMC's roll rate passed 250 deg/s for 0.11 s).  A
 non-finite reading on any axis fails the test too, and so does a NIS that cannot
 be computed (S_g not positive definite or holding a NaN: "nis_undefined").  Tests start after
@@ -85,7 +86,8 @@ from __future__ import annotations
 
 import math
 
-from estimator_fmu.calibration import (PLAIN_MODEL, NisCalibration, effective_stuck_count, noise_floor_lower,
+from estimator_fmu.calibration import (PLAIN_MODEL, NisCalibration, effective_joint_stuck_count, effective_stuck_count,
+                                       noise_floor_lower,
                                        window_thresholds)
 from estimator_fmu.config import DetectorConfig
 
@@ -194,6 +196,9 @@ class GyroFaultDetector:
         # the stuck run length, raised for a quantized gyro (config.lsb > 0); 0 = off
         self.stuck_count = effective_stuck_count(config)
         self._stuck = self.stuck_count
+        # the shorter run that fails when all three axes repeat at once (a total failure); 0 = none
+        self.joint_stuck_count = effective_joint_stuck_count(config)
+        self._joint = self.joint_stuck_count
         # gyro readings at its range (|z| >= saturation) start no stuck run; 0 = no clip
         self._sat = config.saturation or 0.0
         self._persist = config.persistence
@@ -304,6 +309,8 @@ class GyroFaultDetector:
                     reasons.append("nis_undefined")
             st = self._stuck
             if st and (run[0] >= st or run[1] >= st or run[2] >= st):
+                reasons.append("stuck")
+            elif self._joint and min(run) >= self._joint:
                 reasons.append("stuck")
         armed = t_s >= self._arm_s - 1e-9
         self.failing = armed and bool(reasons)

@@ -35,7 +35,8 @@ import math
 
 from scipy.special import chdtri
 
-from estimator_fmu.calibration import NisCalibration, effective_stuck_count, sum_model, window_thresholds
+from estimator_fmu.calibration import (NisCalibration, effective_joint_stuck_count, effective_stuck_count, sum_model,
+                                       window_thresholds)
 from estimator_fmu.config import SensorTestConfig
 
 #: Which test declared a fault: index = the ``fault_test_<sensor>`` FMU code.
@@ -117,6 +118,9 @@ class SensorMonitor:
         # the stuck run length, raised for a quantized sensor (config.lsb > 0); 0 = off
         self.stuck_count = effective_stuck_count(config)
         self._stuck = self.stuck_count
+        # the shorter run that fails when all three axes repeat at once (a total failure); 0 = none
+        self.joint_stuck_count = effective_joint_stuck_count(config)
+        self._joint = self.joint_stuck_count
         # readings at the sensor's clip (|z| >= saturation) start no stuck run; 0 = no clip
         self._sat = config.saturation or 0.0
         # NIS calibration over [arming, arming + calibration_s) (estimator_fmu.calibration): the
@@ -211,7 +215,8 @@ class SensorMonitor:
         else:
             code = _UNDEFINED
         st = self._stuck
-        if st and (run[0] >= st or run[1] >= st or run[2] >= st) and code == _NONE:
+        if code == _NONE and ((st and (run[0] >= st or run[1] >= st or run[2] >= st))
+                              or (self._joint and min(run) >= self._joint)):
             code = _STUCK
         self.failing = code
         return code
