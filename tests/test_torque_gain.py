@@ -147,10 +147,10 @@ def test_cekf2_takes_cekf1s_torque_gains_from_before_the_failure(monkeypatch):
     seen = []
     orig = FTCEKF._hand_torque_gain
 
-    def hand(self):
+    def hand(self, j):
         o = self.layout.offset("torque_gain")
         seen.append((self.time_s, self.cekf1.x[o:o + 3].copy()))
-        orig(self)
+        orig(self, j)
     monkeypatch.setattr(FTCEKF, "_hand_torque_gain", hand)
     res, est, p = _flight(fault_sensor="gyro", fault_mode="zero", fault_time_s=12.0, stop_after_fault_s=3.0,
                           duration_s=15.0)

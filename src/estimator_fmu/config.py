@@ -239,13 +239,13 @@ def resolve_r(r_preset: str, noise_profile: str, given: dict,
 
 #: per-step process noise of the augmented blocks (FilterTuning fields), in StateLayout block order
 AUGMENTED_Q: tuple[str, ...] = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag",
-                                "Q_wind", "Q_gyro_scale", "Q_torque_gain", "Q_gust")
+                                "Q_wind", "Q_gyro_scale", "Q_torque_gain", "Q_gust", "Q_force_gain")
 #: their initial variances
 #: FilterTuning fields of the process model's airframe (plant_fmu.airframe)
 PROCESS_AIRFRAME: tuple[str, ...] = ("process_rotor_drag_kd", "process_inflow_kz", "process_rotor_radius_m",
                                      "process_tau_motor_s", "process_rotor_k_eta")
 AUGMENTED_P0: tuple[str, ...] = ("P0_gyro_bias", "P0_mag_bias", "P0_dist_torque", "P0_dist_force", "P0_drag",
-                                 "P0_wind", "P0_gyro_scale", "P0_torque_gain", "P0_gust")
+                                 "P0_wind", "P0_gyro_scale", "P0_torque_gain", "P0_gust", "P0_force_gain")
 
 
 @dataclass(frozen=True)
@@ -348,6 +348,14 @@ class FilterTuning:
         first 16 draws, whose gusts have 0.5 m/s: 0.5 m/s itself gave a larger p95).
     gust_state_tau_s : float
         [s] the gusts' correlation time, > 0 (default 2 s).
+    force_gain_states : bool
+        A force-gain state k_F [1] in both filters (estimator_fmu.states): every translational
+        force per unit mass of eqs. (2), (4) (thrust and drag) times 1 + k_F, so that the true
+        mass is m / (1 + k_F).  The GPS sees it without the gyro (a mass error is a vertical
+        acceleration), so CEKF2 learns it too.  Not with ``drag_state``.
+    Q_force_gain, P0_force_gain : float
+        [1] its random-walk variance per step (default 1e-10) and initial variance (3e-3: a
+        sigma of 5.5 %, a +-10 % mass error uniform).
     bias_learning_start_s : float
         [s] the bias states (and the scale-factor, wind and torque-gain states) take no correction
         before this time (their Kalman gain rows are zero): while the attitude converges from X0
@@ -414,6 +422,9 @@ class FilterTuning:
     Q_gust: float = 1e-3
     P0_gust: float = 0.1
     gust_state_tau_s: float = 2.0
+    force_gain_states: bool = False
+    Q_force_gain: float = 1e-10
+    P0_force_gain: float = 3e-3
     bias_learning_start_s: float = 5.0
     Q2_cekf2: float = 0.0
     Q2_cekf2_from_s: float = 3.0
@@ -427,7 +438,8 @@ class FilterTuning:
         for name in ("R1", "R2", "R3", "R4", "P0") + AUGMENTED_P0:
             object.__setattr__(self, name, _positive(name, getattr(self, name)))
         for name in ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states",
-                     "gyro_scale_states", "torque_gain_states", "gust_states", "torque_gain_all_terms"):
+                     "gyro_scale_states", "torque_gain_states", "gust_states", "torque_gain_all_terms",
+                     "force_gain_states"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ConfigError(name, f"must be True or False, got {getattr(self, name)!r}")
             object.__setattr__(self, name, bool(getattr(self, name)))
@@ -447,6 +459,9 @@ class FilterTuning:
             raise ConfigError("wind_states", "the wind states need rotor drag in the process model "
                               "(process_rotor_drag_kd > 0): without it the wind barely enters the model and "
                               "is not observable")
+        if self.force_gain_states and self.drag_state:
+            raise ConfigError("force_gain_states", "the force gain scales the process model's own drag, not the "
+                              "drag state's (an acceleration of its own); switch one off")
         if self.gust_states and not self.wind_states:
             raise ConfigError("gust_states", "the gust states ride on the wind states (the drag sees w + g): "
                               "set wind_states = true")
@@ -485,7 +500,7 @@ class FilterTuning:
         from estimator_fmu.states import StateLayout
         return StateLayout(self.gyro_bias_states, self.mag_bias_states, self.disturbance_states,
                            self.drag_state, self.wind_states, self.gyro_scale_states, self.torque_gain_states,
-                           gust=self.gust_states)
+                           gust=self.gust_states, force_gain=self.force_gain_states)
 
     def _blocks(self, prefix: str) -> list[float]:
         """The augmented blocks' ``prefix`` value, once per state of the block."""
@@ -722,6 +737,14 @@ class FaultToleranceConfig:
         loss stays in, and the GPS tests may then fire instead.  Off by default (issue 13's
         behaviour); the real-sensor campaigns switch it on, where the airframe's unmodelled
         forces make CEKF2's magnetometer test fire on a healthy sensor.
+    handover_state : bool
+        When the gyro is declared failed, CEKF2 restarts from CEKF1's stored state (x and P) at
+        least ``FilterTuning.torque_gain_lookback_s`` old, from before the faulty readings the
+        detector needed, and replays the stored magnetometer and GPS readings since then
+        without the gyro.  CEKF2 runs without the gyro from the start (the paper's warm
+        standby), and on a mismatched airframe its own attitude sits degrees off CEKF1's; it
+        then starts where CEKF1 was.  The torque gains are flown as known, as with
+        ``torque_gain_states`` alone.  Off by default (the paper's switch).
     """
 
     enabled: bool | None = None
@@ -735,11 +758,13 @@ class FaultToleranceConfig:
     dr_q3: float = 1.0e-4
     dr_q4: float = 1.0e-3
     keep_last_attitude: bool = False
+    handover_state: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.keep_last_attitude, (bool, np.bool_)):
-            raise ConfigError("keep_last_attitude", f"must be a bool, got {self.keep_last_attitude!r}")
-        object.__setattr__(self, "keep_last_attitude", bool(self.keep_last_attitude))
+        for name in ("keep_last_attitude", "handover_state"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ConfigError(name, f"must be a bool, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, bool(getattr(self, name)))
         if self.enabled is not None and not isinstance(self.enabled, (bool, np.bool_)):
             raise ConfigError("enabled", f"must be a bool or None, got {self.enabled!r}")
         if not isinstance(self.gyro, (bool, np.bool_)):

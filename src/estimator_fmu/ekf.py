@@ -178,6 +178,20 @@ class CEKF:
             self._ktr_flat = np.array([r * n + c_ for r, c_ in ((0, 3), (0, 4), (1, 4), (1, 3), (2, 5),
                                                                  (3, 3), (3, 4), (4, 4), (4, 3), (5, 5))],
                                       dtype=np.intp)
+        self._kf = kf = self.layout.offset("force_gain")
+        if kf is not None:
+            if self._drag is not None:
+                raise ValueError("force_gain: the drag state is an acceleration of its own, not a force of the "
+                                 "process model; use one")
+            self._g_model = float(model.params.g)
+            # rows 9..11 (accelerations) x the model's own columns (the 12 states, the wind and gusts the
+            # drag sees): (1 + k_F) times the model's df/dX there; the rest of Phi is unchanged
+            cols = list(range(N_X)) + [o + j for o in (self._wind, self._gust) if o is not None for j in (0, 1)]
+            self._kf_rows_flat = np.array([r * n + c_ for r in (9, 10, 11) for c_ in cols], dtype=np.intp)
+            self._kf_eye = np.array([1.0 if r == c_ else 0.0 for r in (9, 10, 11) for c_ in cols])
+            self._kf_saved = np.zeros(self._kf_rows_flat.size)
+            # k_F's own column: position rows 6..8 and velocity rows 9..11
+            self._kf_col_flat = np.array([r * n + kf for r in range(6, 12)], dtype=np.intp)
         #: the process model's airframe effects (plant_fmu.airframe; none by default: eqs. (1)-(4))
         self.airframe = airframe
         self._aero = None
@@ -295,7 +309,7 @@ class CEKF:
             return
         u1, u2, u3, u4 = float(u[0]), float(u[1]), float(u[2]), float(u[3])
         x = self._x12
-        s = x.tolist()
+        s = s0 = x.tolist()
         model = self.model
         Phi = self._Phi
         if dt_s != self._phi_dt:
@@ -318,6 +332,8 @@ class CEKF:
         except (ValueError, OverflowError):     # math.cos(inf) etc.: the estimate has diverged
             self.healthy = False
             return
+        if self._kf is not None:
+            s = self._force_gain(s0, list(s), dt_s)
         if self._additive:
             s = self._disturb(list(s), dt_s)
         if self._kt is not None:
@@ -330,6 +346,8 @@ class CEKF:
         np.dot(Phi, P, self._T)
         np.dot(self._T, self._PhiT, P)
         np.add(P, self._Q, P)
+        if self._kf is not None:
+            Phi.put(self._kf_rows_flat, self._kf_saved)     # the model's own entries back (some are constant)
         if not (-_HALF_PI <= s[1] <= _HALF_PI and -math.pi <= s[0] < math.pi):
             self._principal_branch()       # after P_bar: Phi maps the old branch's coordinates
         # (P is symmetrised once per cycle, after the update; the asymmetry left by
@@ -420,15 +438,19 @@ class CEKF:
         filter changes (the delayed-fusion output, estimator_fmu.delay)."""
         s = list(s)
         if self._aero is None:
+            k = None if self._kf is None else self._x.item(self._kf)
             for u in inputs:
-                s = self.model.rk4_tuple(s, u, dt_s, 1)
+                s1 = list(self.model.rk4_tuple(s, u, dt_s, 1))
+                s = s1 if k is None else self._add_force_gain(k, s, s1, dt_s)
             return list(s)
         ua = self.u_applied
         wind = _STILL_AIR if self._wind is None else (self._x.item(self._wind), self._x.item(self._wind + 1), 0.0)
         if self._gust is not None:       # the gust held over the (latency-long) horizon
             wind = (wind[0] + self._x.item(self._gust), wind[1] + self._x.item(self._gust + 1), 0.0)
+        k = None if self._kf is None else self._x.item(self._kf)
         for u in inputs:
-            s, ua = airframe_rk4(self._aero, tuple(s), u, u if ua is None else ua, dt_s, 1, wind)
+            s1, ua = airframe_rk4(self._aero, tuple(s), u, u if ua is None else ua, dt_s, 1, wind)
+            s = list(s1) if k is None else self._add_force_gain(k, s, list(s1), dt_s)
         return list(s)
 
     def _put_drag_phi(self, vx: float, vy: float, dt_s: float) -> None:
@@ -457,6 +479,41 @@ class CEKF:
                 a = -c * xs[9 + i]
                 s[6 + i] += h2 * a
                 s[9 + i] += dt_s * a
+        return s
+
+    def _force_increments(self, s0, s, dt_s: float) -> tuple:
+        """What the forces per unit mass did over the step from ``s0`` to the model's ``s`` (12
+        floats each): the velocity change without gravity's and the position change without
+        the start velocity's and gravity's, (dp (3), dv (3)) [m, m/s] (z up: gravity -g)."""
+        g = self._g_model
+        dv = (s[9] - s0[9], s[10] - s0[10], s[11] - s0[11] + g * dt_s)
+        dp = (s[6] - s0[6] - s0[9] * dt_s, s[7] - s0[7] - s0[10] * dt_s,
+              s[8] - s0[8] - s0[11] * dt_s + 0.5 * g * dt_s * dt_s)
+        return dp, dv
+
+    def _force_gain(self, s0: list, s: list, dt_s: float) -> list:
+        """The force-gain state's share of the step, added to the model's RK4 result ``s``: k_F
+        times the forces' increments (:meth:`_force_increments`; eqs. (2), (4) with every force
+        per unit mass times 1 + k_F, to first order in the step); in Phi, k_F's column is those
+        increments and the acceleration rows' model entries are scaled by 1 + k_F (kept aside
+        and put back after P_bar, :meth:`predict`: some of them are constant entries)."""
+        k = self._x.item(self._kf)
+        s = self._add_force_gain(k, s0, s, dt_s)
+        Phi = self._Phi
+        saved = self._kf_saved
+        saved[:] = Phi.take(self._kf_rows_flat)
+        Phi.put(self._kf_rows_flat, saved * (1.0 + k) - self._kf_eye * k)    # I + (1 + k_F) Ts J
+        Phi.put(self._kf_col_flat, self._kf_col)
+        return s
+
+    def _add_force_gain(self, k: float, s0: list, s: list, dt_s: float) -> list:
+        """``s`` with k_F = ``k`` times the forces' increments from ``s0`` added (no Phi); the
+        increments are kept in ``_kf_col`` (k_F's column of Phi)."""
+        dp, dv = self._force_increments(s0, s, dt_s)
+        for i in range(3):
+            s[6 + i] += k * dp[i]
+            s[9 + i] += k * dv[i]
+        self._kf_col = dp + dv
         return s
 
     def _torque_drive(self, u, p: float, q: float, r: float) -> tuple:

@@ -53,7 +53,7 @@ ISOLATION_MARGIN = 0.8
 #: codes of the windowed tests, whose declaration is confirmed by leave-one-out replays
 _WINDOW_CODES = (TEST_CODE["nis_upper"], TEST_CODE["nis_lower"])
 #: Augmented blocks held (zero gain, their P kept in S) until FilterTuning.bias_learning_start_s.
-HELD_BLOCKS: tuple[str, ...] = ("gyro_bias", "gyro_scale", "mag_bias", "wind", "torque_gain", "gust")
+HELD_BLOCKS: tuple[str, ...] = ("gyro_bias", "gyro_scale", "mag_bias", "wind", "torque_gain", "gust", "force_gain")
 
 
 class FTCEKF:
@@ -489,7 +489,7 @@ class FTCEKF:
         if f2 is not None and self.active_mode == 1 and self.detector.fault_flag:
             self.active_mode = 2                 # hand over to the warm CEKF2
             self.handover_reason = 1
-            self._hand_torque_gain()
+            self._hand_over()
         self._check_active(t_k)
 
     def _gyro_detectors(self, t_k: float, z_gyro) -> None:
@@ -555,7 +555,7 @@ class FTCEKF:
             if f2 is not None and self.active_mode == 1:
                 self.active_mode = 2
                 self.handover_reason = 1
-                self._hand_torque_gain()
+                self._hand_over()
         # ---- other sensors: exclude, roll back, replay without them
         self._overridden = False
         if declared:
@@ -603,26 +603,64 @@ class FTCEKF:
         if k % self._snap_every == 0:
             self._snapshot(k)
 
-    def _hand_torque_gain(self) -> None:
-        """CEKF2 takes CEKF1's torque-gain states (FilterTuning.torque_gain_states) as the gyro
-        is declared failed: learned from the gyro, they are what CEKF2 cannot learn without
-        it, and it flies them as known (no variance, FilterTuning.p0_cekf2).  From the newest
-        snapshot at least ``torque_gain_lookback_s`` old (the every-sensor layer's history),
-        before the faulty readings the detector needed reached them; without that layer, or
-        before the first such snapshot, CEKF1's current values."""
+    def _lookback_snapshot(self) -> int:
+        """Index of the newest snapshot with a healthy CEKF1 at least ``torque_gain_lookback_s``
+        old (the every-sensor layer's history), from before the faulty readings the gyro
+        detector needed; -1 without that layer or before the first such snapshot."""
+        if not (self._ft and self._ring_n and self._dt_s):
+            return -1
+        k_max = self._k - int(round(self.tuning.torque_gain_lookback_s / self._dt_s))
+        best = -1
+        for j, kj in enumerate(self._snk):
+            if 0 <= kj <= k_max and self._snf[j][0] and (best < 0 or kj > self._snk[best]):
+                best = j
+        return best
+
+    def _hand_over(self) -> None:
+        """What CEKF2 takes from CEKF1 as the gyro is declared failed: with
+        FaultToleranceConfig.handover_state, CEKF1's whole state from the look-back snapshot,
+        replayed without the gyro (:meth:`_restart_cekf2`); else its torque gains."""
         f1, f2 = self.cekf1, self.cekf2
-        if f2 is None or self.layout.offset("torque_gain") is None or not f1.healthy:
+        if f2 is None or not f1.healthy:
             return
-        src = f1.buffer
-        if self._ft and self._ring_n and self._dt_s:
-            k_max = self._k - int(round(self.tuning.torque_gain_lookback_s / self._dt_s))
-            best = -1
-            for j, kj in enumerate(self._snk):
-                if 0 <= kj <= k_max and self._snf[j][0] and (best < 0 or kj > self._snk[best]):
-                    best = j
-            if best >= 0:
-                src = self._snA[best]
-        f2.take_block("torque_gain", src, covariance=False)
+        j = self._lookback_snapshot()
+        if j >= 0 and self.fault_tolerance.handover_state:
+            self._restart_cekf2(j)
+        else:
+            self._hand_torque_gain(j)
+
+    def _hand_torque_gain(self, j: int) -> None:
+        """CEKF2 takes CEKF1's torque-gain states (FilterTuning.torque_gain_states): learned from
+        the gyro, they are what CEKF2 cannot learn without it, and it flies them as known (no
+        variance, FilterTuning.p0_cekf2).  From snapshot ``j`` (:meth:`_lookback_snapshot`),
+        before the faulty readings reached them; CEKF1's current values when ``j`` < 0."""
+        if self.layout.offset("torque_gain") is None:
+            return
+        self.cekf2.take_block("torque_gain", self.cekf1.buffer if j < 0 else self._snA[j], covariance=False)
+
+    def _restart_cekf2(self, j: int) -> None:
+        """CEKF2 restarts from CEKF1's x and P of snapshot ``j`` (the torque gains as known, their
+        rows and columns of P zeroed, as :meth:`_hand_torque_gain`) and replays the stored steps
+        since then with its own measurements (no gyro; the excluded sensors' rows masked), as
+        :meth:`_reconfigure` replays; the other sensors' test windows restart."""
+        f2 = self.cekf2
+        src = self._snA[j]
+        f2.buffer[:] = src
+        f2.healthy, f2.update_ok = True, True
+        if self.layout.offset("torque_gain") is not None:
+            f2.take_block("torque_gain", src, covariance=False)
+        k, n, keep = self._k, self._ring_n, self._keep
+        for i in range(self._snk[j] + 1, k + 1):
+            slot = i % n
+            u, dt, npred = self._ur[slot]
+            for _ in range(npred):
+                f2.predict(u, dt)
+            if f2.healthy:
+                f2.linearize(self._zr[slot], self._vr[slot] * keep, False)
+                f2.update()
+        for sname, m in self.monitors.items():
+            if sname != "gyro":
+                m.restart_window()
 
     def _mag_plausible(self, z_mag) -> bool:
         """The reading's norm is within 0.5 .. 1.5 x the Earth field's the filter assumes."""

@@ -56,6 +56,8 @@ _AUG_OUT = {
     "torque_gain": (("torque_gain_x_hat", "torque_gain_y_hat", "torque_gain_z_hat"), "1",
                     "torque-gain error k_tau (true inertia I / (1 + k_tau))"),
     "gust": (("gust_x_hat", "gust_y_hat"), "m/s", "horizontal gust g (earth frame), on top of the wind w"),
+    "force_gain": (("force_gain_hat",), "1", "force gain k_F: every translational force per unit mass times "
+                   "1 + k_F (true mass m / (1 + k_F))"),
 }
 #: FMU parameters of the augmented states: (switch, [(Q name, P0 name, unit, words, kind of process noise)])
 _AUG_PARAMS = (
@@ -79,6 +81,9 @@ _AUG_PARAMS = (
     ("gust_states", "first-order Gauss-Markov gust states (g_x, g_y), g_{k+1} = exp(-Ts / gust_state_tau_s) g_k "
      "+ w_k, on top of the wind states (the drag sees w + g; needs wind_states)",
      (("Q_gust", "P0_gust", "m2/s2", "gust", "Gauss-Markov driving-noise"),)),
+    ("force_gain_states", "a force-gain state k_F: every translational force per unit mass of eqs. (2), (4) "
+     "(thrust and drag) times 1 + k_F, the mass's error (both filters learn it from the GPS; not with drag_state)",
+     (("Q_force_gain", "P0_force_gain", "1", "force gain", "random-walk"),)),
 )
 _SIGMA_NAMES = tuple("sigma_" + n for n in STATE_NAMES)
 _DETECTOR = DetectorConfig()
@@ -335,6 +340,11 @@ class FTCEKF(ProjectSlave):
                      description="once the gyro is declared, a windowed test does not exclude a magnetometer "
                                  "that still reads an Earth-strength field (the last attitude sensor); a dead "
                                  "one is excluded as before")
+        self.boolean("handover_state", "parameter", start=_FT.handover_state,
+                     description="when the gyro is declared failed, CEKF2 restarts from CEKF1's stored state "
+                                 "from before the faulty readings (torque_gain_lookback_s old) and replays the "
+                                 "magnetometer and GPS readings since then; off: the paper's switch to the "
+                                 "warm CEKF2")
         self.real("history_s", "parameter", unit="s", min=0.0, max=MAX_HISTORY_S, start=_FT.history_s,
                   description=f"readings and filter states kept for rollback and replay on an exclusion [s], "
                               f"in (0, {MAX_HISTORY_S:g}]")
@@ -472,7 +482,7 @@ class FTCEKF(ProjectSlave):
                                         gyro_readmit_s=float(self.readmit_gyro_s), history_s=float(self.history_s),
                                         dr_q3=float(self.dr_q3), dr_q4=float(self.dr_q4),
                                         keep_last_attitude=bool(self.keep_last_attitude),
-                                        **tests)
+                                        handover_state=bool(self.handover_state), **tests)
         except ConfigError as exc:
             var = {"gyro_readmit_s": "readmit_gyro_s"}.get(exc.field, exc.field)
             raise SlaveError(f"{var}: {str(exc).split(': ', 1)[1]}") from exc

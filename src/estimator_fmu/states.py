@@ -31,7 +31,11 @@ adds optional blocks, appended in this order when switched on:
   gyroscopic a3, a6 Omega_bar terms too), so that a uniform inertia error is exactly k_tau;
 * ``gust``: (g_x, g_y) [m/s], horizontal gusts (earth frame) on top of the wind states: the
   process model's drag sees xi - (w + g); first-order Gauss-Markov, g_{k+1} = exp(-Ts / tau) g_k
-  + w_k (FilterTuning.gust_state_tau_s), where the wind is a random walk.  Needs the wind states.
+  + w_k (FilterTuning.gust_state_tau_s), where the wind is a random walk.  Needs the wind states;
+* ``force_gain``: k_F [1], the fractional error of the model's force-to-acceleration gain 1 / m
+  (eqs. (2), (4)): every translational force per unit mass (the thrust, the paper's and the
+  rotor's drag) is (1 + k_F) times the model's, so that the true mass is m / (1 + k_F); a random
+  walk.  The GPS sees it without the gyro (a vertical acceleration), so both filters learn it.
 
 With every block off the layout is the paper's and the filter takes its 12-state path,
 bit for bit.
@@ -43,13 +47,14 @@ from dataclasses import dataclass
 N_BASE = 12
 #: names of the augmented blocks, in the order they are appended
 BLOCKS: tuple[str, ...] = ("gyro_bias", "gyro_scale", "mag_bias", "dist_torque", "dist_force", "drag", "wind",
-                           "torque_gain", "gust")
+                           "torque_gain", "gust", "force_gain")
 #: number of states of each block
 BLOCK_SIZES: dict[str, int] = {"gyro_bias": 3, "gyro_scale": 3, "mag_bias": 3, "dist_torque": 3, "dist_force": 3, "drag": 1,
-                               "wind": 2, "torque_gain": 3, "gust": 2}
+                               "wind": 2, "torque_gain": 3, "gust": 2, "force_gain": 1}
 #: unit of each augmented block's states (FMU variable names carry it)
 BLOCK_UNITS: dict[str, str] = {"gyro_bias": "rad/s", "gyro_scale": "1", "mag_bias": "uT", "dist_torque": "rad/s2",
-                               "dist_force": "m/s2", "drag": "1/s", "wind": "m/s", "torque_gain": "1", "gust": "m/s"}
+                               "dist_force": "m/s2", "drag": "1/s", "wind": "m/s", "torque_gain": "1", "gust": "m/s",
+                               "force_gain": "1"}
 
 
 @dataclass(frozen=True)
@@ -64,13 +69,14 @@ class StateLayout:
     gyro_scale: bool = False
     torque_gain: bool = False
     gust: bool = False
+    force_gain: bool = False
 
     def blocks(self) -> tuple[str, ...]:
         """The augmented blocks switched on, in state order."""
         on = {"gyro_bias": self.gyro_bias, "gyro_scale": self.gyro_scale, "mag_bias": self.mag_bias,
               "dist_torque": self.disturbance, "dist_force": self.disturbance, "drag": self.drag,
               "wind": self.wind, "torque_gain": self.torque_gain,
-              "gust": self.gust}
+              "gust": self.gust, "force_gain": self.force_gain}
         return tuple(b for b in BLOCKS if on[b])
 
     @property

@@ -227,9 +227,14 @@ class RunParams:
     torque_gain_all_terms: bool = False
     #: Gauss-Markov gust states on top of the wind states (needs wind_states)
     gust_states: bool = False
+    #: a force-gain state in both filters (the mass's error; FilterTuning.force_gain_states)
+    force_gain_states: bool = False
     #: once the gyro is declared, a windowed test does not exclude a magnetometer still reading
     #: an Earth-strength field (FaultToleranceConfig.keep_last_attitude)
     keep_last_attitude: bool = False
+    #: CEKF2 restarts from CEKF1's state from before the gyro's faulty readings when the gyro is
+    #: declared (FaultToleranceConfig.handover_state)
+    handover_state: bool = False
     Q_gyro_bias: Optional[float] = None
     Q_mag_bias: Optional[float] = None
     Q_dist_torque: Optional[float] = None
@@ -254,6 +259,9 @@ class RunParams:
     Q_gust: Optional[float] = None
     P0_gust: Optional[float] = None
     gust_state_tau_s: Optional[float] = None
+    #: the force-gain state's per-step and initial variances [1] (None: FilterTuning's)
+    Q_force_gain: Optional[float] = None
+    P0_force_gain: Optional[float] = None
     #: the true plant's airframe effects (docs/airframe.md): "off" (the paper's plant) or
     #: "recommended" (plant_fmu.airframe.RECOMMENDED); the four coefficients below override the
     #: preset's value when >= 0 (-1 = the preset's; 0 = that effect off)
@@ -351,6 +359,7 @@ class RunParams:
                  for sn in FT_SENSORS}
         return FaultToleranceConfig(enabled={"auto": None, "on": True, "off": False}[self.fault_tolerance],
                                     gyro=bool(self.monitor_gyro), keep_last_attitude=self.keep_last_attitude,
+                                    handover_state=self.handover_state,
                                     **tests)
 
     def q_values(self) -> tuple[float, float, float, float]:
@@ -372,7 +381,8 @@ class RunParams:
                             drag_state=self.drag_state, wind_states=self.wind_states,
                             gyro_scale_states=self.gyro_scale_states,
                             torque_gain_states=self.torque_gain_states, gust_states=self.gust_states,
-                            torque_gain_all_terms=self.torque_gain_all_terms, **aug)
+                            torque_gain_all_terms=self.torque_gain_all_terms,
+                            force_gain_states=self.force_gain_states, **aug)
 
     def _real_sensor_settings(self) -> dict:
         """lsb / calibration_s of the tests (None: the estimator fills them from the profile)."""
@@ -491,6 +501,8 @@ class RunParams:
             est.update(q_preset="custom", Q1=tun.Q1, Q2=tun.Q2, Q3=tun.Q3, Q4=tun.Q4)
         if self.keep_last_attitude:
             est.update(keep_last_attitude=True)
+        if self.handover_state:
+            est.update(handover_state=True)
         est.update(fault_tolerance=self.fault_tolerance,
                    **{f"monitor_{sn}": bool(getattr(self, f"monitor_{sn}")) for sn in ("gyro",) + FT_SENSORS})
         for sn in FT_SENSORS:
@@ -509,7 +521,7 @@ class RunParams:
                        torque_gain_states=tun.torque_gain_states,
                        torque_gain_lookback_s=tun.torque_gain_lookback_s,
                        torque_gain_all_terms=tun.torque_gain_all_terms, gust_states=tun.gust_states,
-                       gust_state_tau_s=tun.gust_state_tau_s,
+                       gust_state_tau_s=tun.gust_state_tau_s, force_gain_states=tun.force_gain_states,
                        bias_learning_start_s=tun.bias_learning_start_s,
                        **{n: getattr(tun, n) for n in AUGMENTED_Q + AUGMENTED_P0})
         if tun.Q2_cekf2 > 0.0:
@@ -533,7 +545,7 @@ class RunParams:
 _AUG_OPTIONAL = ("Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "Q_wind",
                  "Q_gyro_scale", "bias_learning_start_s", "P0_gyro_scale", "P0_wind", "Q2_cekf2",
                  "Q2_cekf2_from_s", "Q_torque_gain", "P0_torque_gain", "torque_gain_lookback_s",
-                 "Q_gust", "P0_gust", "gust_state_tau_s")
+                 "Q_gust", "P0_gust", "gust_state_tau_s", "Q_force_gain", "P0_force_gain")
 PARAM_FIELDS = {f.name: f for f in fields(RunParams)}
 _DEFAULTS = RunParams()
 _CHOICES: dict[str, tuple] = {
@@ -546,9 +558,9 @@ _CHOICES: dict[str, tuple] = {
 }
 _POSITIVE = {"smc_attitude_k_over_sigma_1_s", "duration_s", "step_size_s", "mass_factor", "inertia_factor", "gust_tau_s",
              "Q1", "Q2", "Q3", "Q4", "R1", "R2", "R3", "R4", "mu", "rho", "P0_gyro_scale", "P0_wind",
-             "P0_torque_gain", "P0_gust", "gust_state_tau_s"}
+             "P0_torque_gain", "P0_gust", "gust_state_tau_s", "P0_force_gain"}
 _NONNEG = {"Q_gyro_bias", "Q_mag_bias", "Q_dist_torque", "Q_dist_force", "Q_drag", "Q_wind", "Q_gyro_scale",
-           "bias_learning_start_s", "Q2_cekf2", "Q2_cekf2_from_s", "Q_torque_gain", "torque_gain_lookback_s", "Q_gust",
+           "bias_learning_start_s", "Q2_cekf2", "Q2_cekf2_from_s", "Q_torque_gain", "torque_gain_lookback_s", "Q_gust", "Q_force_gain",
            "stop_after_fault_s", "gps_rate_hz", "fault_time_s", "fault2_time_s", "drag_factor", "gust_sigma_m_s",
            "arming_delay_s", "helix_radius_m", "line_speed_m_s", "pfa_lower", "ft_pfa_lower"}
 
@@ -614,7 +626,7 @@ def check_value(name: str, value: Any, where: str) -> Any:
 _HASH_OMIT_AT_DEFAULT = (("airframe",) + AIRFRAME_OVERRIDES
                          + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states",
                             "gyro_scale_states", "torque_gain_states", "gust_states", "torque_gain_all_terms",
-                            "keep_last_attitude", "estimator_airframe",
+                            "force_gain_states", "keep_last_attitude", "handover_state", "estimator_airframe",
                             "smc_attitude_k_over_sigma_1_s",
                             "ft_window_gps_pos")
                          + _AUG_OPTIONAL)
