@@ -13,7 +13,9 @@ Also this revision with augmented states (issue 14): the 18-state filter (gyro a
 magnetometer bias), every block of the first set on (25 states), and the recommended
 23-state filter of campaigns 68-70 (gyro bias and scale factor, magnetometer bias, wind,
 with the airframe and its motor lag in the process model), and the same with torque-gain
-states in place of the scale-factor states (campaigns 77-79), against its own 12-state filter.
+states in place of the scale-factor states (campaigns 77-79), 82's 25-state filter (torque
+gains on every inverse-inertia term, gust states) and 85's 26 (the force gain too), against
+its own 12-state filter.
 """
 from __future__ import annotations
 
@@ -80,6 +82,11 @@ def main(argv=None) -> int:
            "new_25tg": (New, {"tuning": FilterTuning(gyro_bias_states=True, torque_gain_states=True,
                                                      torque_gain_all_terms=True, gust_states=True,
                                                      mag_bias_states=True, wind_states=True,
+                                                     **{"process_" + k: v for k, v in RECOMMENDED.items()})}),
+           "new_26fg": (New, {"tuning": FilterTuning(gyro_bias_states=True, torque_gain_states=True,
+                                                     torque_gain_all_terms=True, gust_states=True,
+                                                     force_gain_states=True, mag_bias_states=True,
+                                                     wind_states=True,
                                                      **{"process_" + k: v for k, v in RECOMMENDED.items()})})}
     rows = record_flight(a.steps)
     faulty = with_gps_failure(rows, a.steps // 2)
@@ -108,7 +115,8 @@ def main(argv=None) -> int:
     for k, label in (("new_18", "18 states (gyro + mag bias)"), ("new_25", "25 states (every block)"),
                      ("new_23af", "23 states + airframe model"),
                      ("new_23tg", "23 + airframe, torque gains"),
-                     ("new_25tg", "25: all-term gains + gusts")):
+                     ("new_25tg", "25: all-term gains + gusts"),
+                     ("new_26fg", "26: 25 + the force gain")):
         r = [x / n for x, n in zip(res[k], res["new"])]
         print(f"  this revision, {label:<27s}: {med[k]:6.1f} us   / 12 states {statistics.median(r):.3f}")
     return 0
