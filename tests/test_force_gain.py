@@ -213,8 +213,10 @@ def _handover_flight(monkeypatch, handover: bool):
 
     def restart(self, j):
         seen["own"], seen["k_snap"], seen["k"], seen["t"] = self.cekf2.x[:3].copy(), self._snk[j], self._k, self.time_s
+        before = self._snB.copy()
         orig(self, j)
         seen["after"] = self.cekf2.x[:3].copy()
+        seen["rewritten"] = [kj for i, kj in enumerate(self._snk) if not np.array_equal(before[i], self._snB[i])]
     monkeypatch.setattr(FTCEKF, "_restart_cekf2", restart)
     d = dict(noise="realistic", trajectory="helix", fault_sensor="gyro", fault_mode="zero", fault_time_s=40.0,
              duration_s=40.2, fault_tolerance="on", seed=11, gyro_bias_states=True, mag_bias_states=True,
@@ -237,5 +239,8 @@ def test_handover_state_restarts_cekf2_from_cekf1_before_the_failure(monkeypatch
     truth = r.x_true[int(round(seen["t"] / 0.01)), :3]
     own, after = np.abs(seen["own"] - truth).max(), np.abs(seen["after"] - truth).max()
     assert own > np.radians(1.0) and after < 0.5 * own
+    # CEKF2's snapshots of the replayed stretch hold the restarted CEKF2 (a later rollback restores it)
+    every = 10
+    assert sorted(seen["rewritten"]) == list(range(seen["k_snap"] + every, seen["k"], every))
     seen, _, _ = _handover_flight(monkeypatch, False)
     assert not seen

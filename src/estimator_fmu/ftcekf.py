@@ -284,6 +284,13 @@ class FTCEKF:
         self._snk[j] = k
         self._snf[j] = fl
 
+    def _snapshot_cekf2(self, k: int) -> None:
+        """CEKF2's part of :meth:`_snapshot` (a replay of CEKF2 alone rewrites its history)."""
+        j = (k // self.fault_tolerance.snapshot_every) % self._snap_n
+        f2 = self.cekf2
+        self._snB[j] = f2.buffer
+        self._snf[j][2], self._snf[j][3] = f2.healthy, f2.update_ok
+
     def _set_hold(self, on: bool) -> None:
         for f in (self.cekf1, self.cekf2):
             if f is not None:
@@ -642,22 +649,15 @@ class FTCEKF:
         """CEKF2 restarts from CEKF1's x and P of snapshot ``j`` (the torque gains as known, their
         rows and columns of P zeroed, as :meth:`_hand_torque_gain`) and replays the stored steps
         since then with its own measurements (no gyro; the excluded sensors' rows masked), as
-        :meth:`_reconfigure` replays; the other sensors' test windows restart."""
+        :meth:`_reconfigure` replays, rewriting its snapshots of that stretch (a later rollback
+        into it restores the restarted CEKF2); the other sensors' test windows restart."""
         f2 = self.cekf2
         src = self._snA[j]
         f2.buffer[:] = src
         f2.healthy, f2.update_ok = True, True
         if self.layout.offset("torque_gain") is not None:
             f2.take_block("torque_gain", src, covariance=False)
-        k, n, keep = self._k, self._ring_n, self._keep
-        for i in range(self._snk[j] + 1, k + 1):
-            slot = i % n
-            u, dt, npred = self._ur[slot]
-            for _ in range(npred):
-                f2.predict(u, dt)
-            if f2.healthy:
-                f2.linearize(self._zr[slot], self._vr[slot] * keep, False)
-                f2.update()
+        self._replay(self._snk[j], [f2], self._snapshot_cekf2)
         for sname, m in self.monitors.items():
             if sname != "gyro":
                 m.restart_window()
@@ -737,6 +737,19 @@ class FTCEKF:
         if f2 is not None:
             f2.buffer[:] = self._snB[j]
             f2.healthy, f2.update_ok = fl[2], fl[3]
+        self._replay(ks, filters, self._snapshot)
+        # the other sensors' windows were computed on the filters just replaced
+        for sname, m in self.monitors.items():
+            if sname == "gyro" or not m.fault or sname in excluded:
+                m.restart_window()
+        if not self.detector.fault_flag:
+            self.detector.reset()
+
+    def _replay(self, ks: int, filters: list, snapshot) -> None:
+        """Run ``filters`` over the stored steps ks + 1 .. k with the stored readings, the
+        excluded sensors' rows masked; ``snapshot(i)`` stores the states at the snapshot steps
+        before k (what a later rollback into this stretch restores)."""
+        k, n = self._k, self._ring_n
         keep, every = self._keep, self.fault_tolerance.snapshot_every
         for i in range(ks + 1, k + 1):
             slot = i % n
@@ -750,13 +763,7 @@ class FTCEKF:
                     f.linearize(zi, vm, False)
                     f.update()
             if i % every == 0 and i < k:
-                self._snapshot(i)
-        # the other sensors' windows were computed on the filters just replaced
-        for sname, m in self.monitors.items():
-            if sname == "gyro" or not m.fault or sname in excluded:
-                m.restart_window()
-        if not self.detector.fault_flag:
-            self.detector.reset()
+                snapshot(i)
 
     def _isolate(self, soft: list) -> list:
         """Confirm a windowed-test declaration by leave-one-out replays (generalized observer
