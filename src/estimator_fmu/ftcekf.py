@@ -654,7 +654,7 @@ class FTCEKF:
         f2 = self.cekf2
         src = self._snA[j]
         f2.buffer[:] = src
-        f2.healthy, f2.update_ok = True, True
+        f2.healthy, f2.update_ok = self._snf[j][0], self._snf[j][1]       # CEKF1's flags with its state
         if self.layout.offset("torque_gain") is not None:
             f2.take_block("torque_gain", src, covariance=False)
         self._replay(self._snk[j], [f2], self._snapshot_cekf2)
