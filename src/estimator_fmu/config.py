@@ -744,7 +744,9 @@ class FaultToleranceConfig:
         without the gyro.  CEKF2 runs without the gyro from the start (the paper's warm
         standby), and on a mismatched airframe its own attitude sits degrees off CEKF1's; it
         then starts where CEKF1 was.  The torque gains are flown as known, as with
-        ``torque_gain_states`` alone.  Off by default (the paper's switch).
+        ``torque_gain_states`` alone.  It needs this layer's history (``enabled``); without
+        it, or before the first snapshot that old, CEKF2 takes the torque gains alone.  Off by
+        default (the paper's switch).
     """
 
     enabled: bool | None = None
