@@ -441,7 +441,9 @@ class CEKF:
             k = None if self._kf is None else self._x.item(self._kf)
             for u in inputs:
                 s1 = list(self.model.rk4_tuple(s, u, dt_s, 1))
-                s = s1 if k is None else self._add_force_gain(k, s, s1, dt_s)
+                if k is not None:
+                    self._add_force_gain(k, s, s1, dt_s)
+                s = s1
             return list(s)
         ua = self.u_applied
         wind = _STILL_AIR if self._wind is None else (self._x.item(self._wind), self._x.item(self._wind + 1), 0.0)
@@ -450,7 +452,10 @@ class CEKF:
         k = None if self._kf is None else self._x.item(self._kf)
         for u in inputs:
             s1, ua = airframe_rk4(self._aero, tuple(s), u, u if ua is None else ua, dt_s, 1, wind)
-            s = list(s1) if k is None else self._add_force_gain(k, s, list(s1), dt_s)
+            s1 = list(s1)
+            if k is not None:
+                self._add_force_gain(k, s, s1, dt_s)
+            s = s1
         return list(s)
 
     def _put_drag_phi(self, vx: float, vy: float, dt_s: float) -> None:
@@ -498,23 +503,22 @@ class CEKF:
         increments and the acceleration rows' model entries are scaled by 1 + k_F (kept aside
         and put back after P_bar, :meth:`predict`: some of them are constant entries)."""
         k = self._x.item(self._kf)
-        s = self._add_force_gain(k, s0, s, dt_s)
+        col = self._add_force_gain(k, s0, s, dt_s)
         Phi = self._Phi
         saved = self._kf_saved
         saved[:] = Phi.take(self._kf_rows_flat)
         Phi.put(self._kf_rows_flat, saved * (1.0 + k) - self._kf_eye * k)    # I + (1 + k_F) Ts J
-        Phi.put(self._kf_col_flat, self._kf_col)
+        Phi.put(self._kf_col_flat, col)
         return s
 
-    def _add_force_gain(self, k: float, s0: list, s: list, dt_s: float) -> list:
-        """``s`` with k_F = ``k`` times the forces' increments from ``s0`` added (no Phi); the
-        increments are kept in ``_kf_col`` (k_F's column of Phi)."""
+    def _add_force_gain(self, k: float, s0: list, s: list, dt_s: float) -> tuple:
+        """Add k_F = ``k`` times the forces' increments from ``s0`` to ``s`` in place (no Phi,
+        nothing of the filter changes); returns the increments (dp + dv: k_F's column of Phi)."""
         dp, dv = self._force_increments(s0, s, dt_s)
         for i in range(3):
             s[6 + i] += k * dp[i]
             s[9 + i] += k * dv[i]
-        self._kf_col = dp + dv
-        return s
+        return dp + dv
 
     def _torque_drive(self, u, p: float, q: float, r: float) -> tuple:
         """The terms of eq. (1) that k_tau scales [rad/s^2], for the input ``u`` (4,) and the
