@@ -364,8 +364,15 @@ def test_example_log_is_what_make_sensor_log_writes(fmu_dir, tmp_path):
     finally:
         sys.path.remove(str(ROOT / "examples"))
     out = make_sensor_log.make_log(tmp_path / "log.csv", fmu_dir)
-    assert out.read_bytes() == EXAMPLE_LOG.read_bytes(), \
-        "examples/sensor_log.csv is stale: regenerate it with `python examples/make_sensor_log.py`"
+    # the same columns and rows; the values to 1e-9 relative, not bit for bit: the file was written
+    # on one machine, and the BLAS kernel numpy's OpenBLAS picks for the CPU (an AMD EPYC against
+    # the machine that wrote it) rounds the closed loop's matrix products differently in the last bit
+    stale = "examples/sensor_log.csv is stale: regenerate it with `python examples/make_sensor_log.py`"
+    new_lines, old_lines = out.read_text().splitlines(), EXAMPLE_LOG.read_text().splitlines()
+    assert new_lines[0] == old_lines[0] and len(new_lines) == len(old_lines), stale
+    a = np.loadtxt(out, delimiter=",", skiprows=1)
+    b = np.loadtxt(EXAMPLE_LOG, delimiter=",", skiprows=1)
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12, err_msg=stale)
 
 
 def test_example_log_through_ftcekf_estimate(fmu_dir, tmp_path):

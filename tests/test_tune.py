@@ -62,7 +62,10 @@ OLD_LOOP_COSTS = [
 
 @pytest.mark.parametrize("spec, point, cost_hex", OLD_LOOP_COSTS)
 def test_costs_equal_the_removed_tuning_loop(spec, point, cost_hex):
-    """The core loop's Record.TRACKING / ESTIMATION flights give the old loop's costs bit for bit."""
+    """The core loop's Record.TRACKING / ESTIMATION flights give the old loop's costs: bit for bit on
+    the machine that recorded them, to 1e-9 relative on others (numpy's OpenBLAS picks its kernel
+    for the CPU, and an AMD EPYC's rounds the filter's matrix products differently in the last bit:
+    607.245022788841 against 607.2450227888409)."""
     cost, _, _ = make_problem(TuneSpec(**spec))
     if point == T2 or point == "crash":
         x = cost.point(paper_values("controller")["Table 2"])
@@ -73,14 +76,15 @@ def test_costs_equal_the_removed_tuning_loop(spec, point, cost_hex):
     else:
         x = np.array([float.fromhex(v) for v in point.split()])
     c = cost(x)
-    assert c.hex() == cost_hex, (c, float.fromhex(cost_hex))
+    assert c == pytest.approx(float.fromhex(cost_hex), rel=1e-9, abs=0.0), (c, float.fromhex(cost_hex))
     assert cost.fly(x).completed == (point != "crash")
 
 
 def test_shipped_tuned_filter_costs_reproduce():
     """examples/tuned_filter.toml (commit 826c96f) was made with the detector at pfa 1e-6, stuck_count 10
     and the plant at 4 RK4 sub-steps (the defaults of that commit; docs/tuning.md).  With those settings
-    its three recorded costs (GWO's best and the two Table 5 Q) come out bit for bit."""
+    its three recorded costs (GWO's best and the two Table 5 Q) come out bit for bit on the machine that
+    recorded them, to 1e-9 relative elsewhere (the BLAS kernel, as above)."""
     raw = tomllib.loads((ROOT / "examples" / "tuned_filter.toml").read_text())
     m = raw["meta"]
     spec = TuneSpec("filter", wolves=m["wolves"], iterations=m["iterations_max"], seed=m["seed"],
@@ -89,10 +93,11 @@ def test_shipped_tuned_filter_costs_reproduce():
     assert seeds["sensor_seed"] == m["sensor_seed"]
     then = replace(cost.loop, n_substeps=4, detector=DetectorConfig(pfa_upper=1e-6, pfa_lower=1e-6, stuck_count=10))
     cost = replace(cost, loop=then)
-    assert cost(cost.point(raw["parameters"]["FTCEKF"])) == m["cost"]
+    same = (lambda v: pytest.approx(v, rel=1e-9, abs=0.0))
+    assert cost(cost.point(raw["parameters"]["FTCEKF"])) == same(m["cost"])
     pv = paper_values("filter")
-    assert cost(cost.point(pv["Table 5 optimized"])) == m["cost_table_5_optimized"]
-    assert cost(cost.point(pv["Table 5 not optimized"])) == m["cost_table_5_not_optimized"]
+    assert cost(cost.point(pv["Table 5 optimized"])) == same(m["cost_table_5_optimized"])
+    assert cost(cost.point(pv["Table 5 not optimized"])) == same(m["cost_table_5_not_optimized"])
 
 
 def test_each_target_flies_what_its_cost_reads():
