@@ -450,7 +450,13 @@ class FilterTuning:
         try:
             af = self.process_airframe()
         except ValueError as e:
-            raise ConfigError("process_airframe", str(e)) from None
+            # name the field the user set (process_<x>), not the Airframe's own (<x>)
+            msg = str(e)
+            for name in PROCESS_AIRFRAME:
+                own = "Airframe." + name[len("process_"):] + " "
+                if msg.startswith(own):
+                    raise ConfigError(name, msg[len(own):]) from None
+            raise ConfigError("process_airframe", msg) from None
         if (af.rotor_drag_kd > 0.0 or af.inflow_kz > 0.0 or af.rotor_radius_m > 0.0) and self.drag_state:
             raise ConfigError("drag_state", "the drag state and the process model's rotor drag "
                               "(process_rotor_drag_kd, process_inflow_kz, process_rotor_radius_m) model "
