@@ -232,6 +232,12 @@ def test_flight_metrics_on_synthetic_arrays():
     assert m["exposure_h"] == pytest.approx(15.0 / 3600.0)
     assert math.isnan(m["rmse_ftcekf_post30_roll_deg"])
     assert m["roc_nis_0_fa_s"] == pytest.approx(20.02)
+    # on a delayed horizon: told apart on the reading's validity time, the delay on flight time
+    m = flight_metrics(p, t, xt, {"ftcekf": xh}, stat, True, "completed", 20.03, "stuck", detection_known_s=20.13)
+    assert m["detected"] and m["detection_delay_s"] == pytest.approx(0.13)
+    assert m["detection_validity_delay_s"] == pytest.approx(0.03)
+    m = flight_metrics(p, t, xt, {"ftcekf": xh}, stat, True, "completed", 19.95, "stuck", detection_known_s=20.05)
+    assert m["false_alarm"] and not m["detected"] and math.isnan(m["detection_delay_s"])
 
 
 def test_run_task_records_an_error_instead_of_raising():
@@ -550,6 +556,15 @@ def test_sensor_metrics_isolation_delay_false_alarms():
     n = make_params({"duration_s": 60.0, "fault_mode": "none"})
     assert sensor_metrics(n, t, xt, xh, _events(("gyro", 30.0, "nis_lower")), True)["ft_false_alarms"] == 1
     assert sensor_metrics(n, t, xt, xh, [], True)["ft_false_alarms"] == 0
+    # delayed fusion (estimator_fmu.delay): events carry the flight time they came (known_s); the
+    # arrival watch's gyro event comes first with a later validity time than the core's NIS one
+    g = make_params({"duration_s": 60.0, "fault_sensor": "gyro", "fault_mode": "zero", "fault_time_s": 20.0})
+    ev = [{"event": "declared", "sensor": "gyro", "time_s": 20.04, "test": "stuck", "known_s": 20.04},
+          {"event": "declared", "sensor": "gyro", "time_s": 20.02, "test": "nis_upper", "known_s": 20.12}]
+    d = sensor_metrics(g, t, xt, xh, ev, True)
+    assert d["fault_detection_delay_s"] == pytest.approx(0.04)
+    assert d["fault_detection_validity_delay_s"] == pytest.approx(0.02)
+    assert d["declared_gyro_time_s"] == 20.02 and d["declared_gyro_test"] == "nis_upper"
 
 
 def test_gps_receiver_and_second_fault_params():

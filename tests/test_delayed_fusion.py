@@ -118,3 +118,118 @@ def test_jacobi_with_latency_within_ten_percent_of_gauss_seidel(fmu_dir, tmp_pat
     for a, b, c in zip(ja, gs, raw):
         assert a <= 1.10 * b, (ja, gs)
         assert c > 2.0 * b, (raw, gs)
+
+
+def _fly_delayed(wrapped, z, g, u, li, lg, n, on_step=None):
+    """Feed ``wrapped`` the readings of ``flight_inputs`` late by (li, lg) steps, as in the test above."""
+    for k in range(1, n):
+        ki, kg = k - li, k - lg
+        m, gy = (_split(z[ki])[:2] if ki >= 1 else ((np.nan,) * 3, (np.nan,) * 3))
+        p, v = (_split(z[kg])[2:] if kg >= 1 else ((np.nan,) * 3, (np.nan,) * 3))
+        wrapped.step(m, gy, p, v, g[kg] if kg >= 1 else False, u[k], TS)
+        if on_step is not None:
+            on_step(k, wrapped)
+
+
+def _stuck_declaration_step(zg, li, det):
+    """The step at which a stuck check with the detector's run lengths, persistence and arming,
+    run on the gyro readings as they arrive (latency li), declares: written out here on its own."""
+    cfg = det.config
+    last, run, consec = [None] * 3, [0] * 3, 0
+    for k in range(1, len(zg) + li):
+        j = k - li
+        if j < 1:
+            continue
+        for i in range(3):
+            v = zg[j][i]
+            run[i] = run[i] + 1 if v == last[i] else 1
+            last[i] = v
+        if j * TS < cfg.arming_delay_s - 1e-9:
+            continue
+        failing = max(run) >= det.stuck_count or (det.joint_stuck_count and min(run) >= det.joint_stuck_count)
+        consec = consec + 1 if failing else 0
+        if consec >= cfg.persistence:
+            return k
+    return None
+
+
+@pytest.mark.parametrize("mode", ["zero", "stuck"])
+def test_arrival_watch_declares_a_total_gyro_failure_as_its_readings_arrive(mode):
+    """With the GPS 10 steps late and the gyro on time the core runs 10 steps behind.  The arrival
+    watch (the detector's stuck check on each gyro reading as it comes) raises the fault flag at
+    the step an undelayed stuck check would, 10 steps before the core sees the readings; it
+    changes nothing of the core's estimate; events and detection_known_s are on flight time."""
+    li, lg = 0, 10
+    z, g, u, _ = flight_inputs(6.5, faults=(FaultSpec("gyro", mode, t_fault_s=6.0),))
+    n = len(z)
+    plain = DelayedFusion(FTCEKF(), li, lg)
+    plain._watch = False                    # the same wrapper without the watch
+    _fly_delayed(plain, z, g, u, li, lg, n)
+    wrapped = DelayedFusion(FTCEKF(), li, lg)
+    assert wrapped._watch
+    flags = {}
+    _fly_delayed(wrapped, z, g, u, li, lg, n,
+                 lambda k, w: flags.setdefault("watch", k) if w.fault_flag and not w.core.fault_flag else None)
+    assert wrapped.core.get_state() == plain.core.get_state()            # the estimate is untouched
+    np.testing.assert_array_equal(wrapped.x_hat, plain.x_hat)
+    k_w = _stuck_declaration_step(z[:, 3:6], li, wrapped.core.detector)
+    assert k_w is not None and flags["watch"] == k_w
+    assert wrapped.detection_known_s == k_w * TS                          # flight time
+    assert wrapped.detection_known_s < plain.detection_known_s             # earlier than the core alone
+    assert plain.detection_known_s == pytest.approx(plain.detection_time_s + 10 * TS, abs=1e-12)  # D steps late
+    assert 6.0 <= wrapped.detection_known_s < 6.0 + 0.1
+    ev = wrapped.events
+    assert [e["known_s"] for e in ev] == sorted(e["known_s"] for e in ev)
+    arrival = [e for e in ev if e.get("at") == "arrival"]
+    assert len(arrival) == 1 and arrival[0]["sensor"] == "gyro" and arrival[0]["known_s"] == k_w * TS
+    assert arrival[0]["time_s"] == (k_w - li) * TS
+    core_gyro = [e for e in ev if e["sensor"] == "gyro" and e.get("at") != "arrival" and e["event"] == "declared"]
+    assert core_gyro and all(abs(e["known_s"] - e["time_s"] - 10 * TS) < 1e-12 for e in core_gyro)
+
+
+def test_arrival_watch_state_round_trip_and_reset():
+    """Its state survives get_state / set_state mid-flight; when the core re-admits the gyro the
+    watch starts afresh; with no lead over the core (li == lg) there is no watch."""
+    li, lg = 0, 10
+    z, g, u, _ = flight_inputs(6.5, faults=(FaultSpec("gyro", "stuck", t_fault_s=6.0),))
+    n = len(z)
+    a = DelayedFusion(FTCEKF(), li, lg)
+    saved = {}
+    _fly_delayed(a, z, g, u, li, lg, n,
+                 lambda k, w: saved.setdefault("s", (k, w.get_state())) if w.fault_flag else None)
+    k0, st = saved["s"]
+    assert a.core.fault_flag and st["watch"]["early"] is not None and not st["core"]["detector"]["fault_flag"]
+    b = DelayedFusion(FTCEKF(), li, lg)
+    b.set_state(st)
+    for k in range(k0 + 1, n):
+        m, gy = _split(z[k - li])[:2]
+        p, v = _split(z[k - lg])[2:]
+        b.step(m, gy, p, v, g[k - lg], u[k], TS)
+    assert b.get_state() == a.get_state() and b.events == a.events
+    # the core re-admits the gyro (its detector reset): the watch is reset at the next step
+    a.core.detector.reset()
+    m, gy = _split(z[n - 1])[:2]
+    p, v = _split(z[n - 1 - lg])[2:]
+    a.step(m, gy, p, v, False, u[n - 1], TS)
+    assert a._early is None and a.detection_known_s is None
+    assert not DelayedFusion(FTCEKF(), 2, 2)._watch
+    assert not DelayedFusion(FTCEKF(), 3, 1)._watch
+
+
+def test_slave_outputs_the_flight_time_of_the_declaration():
+    """FTCEKF.fmu's detection_known_s: the time fault_flag went up; detection_time_s the validity
+    time of the reading that showed it; equal without a latency."""
+    z, g, u, _ = flight_inputs(6.3, faults=(FaultSpec("gyro", "stuck", t_fault_s=6.0),))
+    for li, lg in ((0, 0), (0, 10)):
+        s = make_slave(latency_imu_steps=li, latency_gps_steps=lg)
+        rose = None
+        for k in range(1, len(z)):
+            set_inputs(s, z[k], g[k], u[k])
+            assert s.do_step((k - 1) * TS, TS)
+            if s.fault_flag and rose is None:
+                rose = k * TS
+        assert rose is not None and s.detection_known_s == pytest.approx(rose, abs=1e-9)
+        if lg == 0:
+            assert s.detection_known_s == s.detection_time_s
+        else:
+            assert s.detection_time_s == pytest.approx(s.detection_known_s - li * TS, abs=1e-9)

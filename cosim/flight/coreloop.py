@@ -216,7 +216,10 @@ def simulate(cfg: LoopConfig, record: Record | bool = Record.TRACE, record_filte
     row (columns in ``estimator_fmu.config.MONITORED_SENSORS`` order), and
     ``extra["events"]``, the estimator's events (``{"event": "declared" | "cleared" |
     "handover", "sensor", "time_s", "test"}``, FTCEKF.events).
-    ``extra["end_time_s"]`` is the time of the last row [s] in every mode.
+    ``extra["end_time_s"]`` is the time of the last row [s] in every mode, and
+    ``extra["detection_known_s"]`` the flight time [s] at which the gyro fault was declared
+    (None if none; with a latency later than ``detection_time_s``, the validity time of the
+    reading that showed it, estimator_fmu.delay).  Events carry ``known_s`` likewise.
     """
     mode = _mode(record, record_filters)
     every_row = mode is not Record.FINAL
@@ -338,7 +341,8 @@ def simulate(cfg: LoopConfig, record: Record | bool = Record.TRACE, record_filte
     ad = None
     if setpoints:
         xs, ad, refs = (np.ascontiguousarray(track[:n, j:j + m]) for j, m in ((0, 12), (12, 3), (15, 3)))
-    extra = {"end_time_s": end_time_s}
+    extra = {"end_time_s": end_time_s,
+             "detection_known_s": None if est is None else est.detection_known_s}
     if mode is Record.FILTERS:
         extra["x_cekf1"] = x1[:n]
         extra["x_cekf2"] = cut(x2)

@@ -17,9 +17,23 @@ horizon):
 
 Everything the core reports (fault flags, statistics, detection times) is on its
 own, delayed, time base: a detection time is the validity time of the reading
-that showed the fault.  With both latencies 0 the slave does not use this class
-(undelayed fusion, bit for bit).  Before the first D steps there is no reading
-to fuse: the output is X0 propagated on the model.
+that showed the fault, which the core sees D - latency steps after it arrived.
+Two things put the gyro's declaration back on the flight's time base:
+
+* **the arrival watch**: the stuck check (a dead gyro repeats bit-identical codes,
+  estimator_fmu.calibration's run lengths, the detector's persistence and arming) needs
+  no filter, so it runs on each gyro reading as it arrives.  A total failure (zero,
+  stuck) is then declared ``latency_gps_steps - latency_imu_steps`` steps before the
+  core's own stuck check, on the same readings, would see it: :attr:`fault_flag` goes up
+  at once.  The core's estimate is not changed (it has not reached those readings; its
+  own test declares the fault when it does);
+* **known times**: :attr:`detection_known_s` and each event's ``known_s`` are the
+  flight time at which the estimator knew (``time_s`` stays the reading's validity
+  time).  Without a latency the two are equal.
+
+With both latencies 0 the slave does not use this class (undelayed fusion, bit for
+bit).  Before the first D steps there is no reading to fuse: the output is X0
+propagated on the model.
 
 Cost: D extra RK4 evaluations of the model per step (one for the one-step
 latency of a Jacobi host, ten for a 0.1 s GPS latency at 100 Hz).
@@ -32,6 +46,7 @@ from itertools import islice
 
 import numpy as np
 
+from estimator_fmu.detector import stuck_failing, stuck_runs
 from plant_fmu.dynamics import wrap_angle
 
 #: Largest latency [steps] the buffers take.
@@ -74,6 +89,26 @@ class DelayedFusion:
         self._dt_s: float | None = None
         self._x_out = np.array(core.x_hat, dtype=float)
         self.skipped_names: tuple[str, ...] = ()
+        # the arrival watch (module docstring): the detector's own stuck check, on readings the
+        # core sees only d - latency_imu steps later; only where that is > 0
+        det = core.detector
+        cfg = det.config
+        self._watch = bool(cfg.mode == "nis" and (det.stuck_count or det.joint_stuck_count)
+                           and d > self.latency_imu_steps)
+        self._w_counts = (det.stuck_count, det.joint_stuck_count)
+        self._w_sat = cfg.saturation or 0.0
+        self._w_persist = cfg.persistence
+        self._w_arm_s = cfg.arming_delay_s - 1e-9
+        self._reset_watch()
+        self._known: list[float] = []            # flight time [s] at which each core event came
+        self._core_known_s: float | None = None  # flight time at which the core's detector latched
+
+    def _reset_watch(self) -> None:
+        self._w_last = [math.nan, math.nan, math.nan]
+        self._w_run = [0, 0, 0]
+        self._w_consec = 0
+        self._early: tuple[float, float] | None = None     # (validity time, flight time) [s]
+        self._w_events: list[dict] = []
 
     # ------------------------------------------------------------------ step
     def step(self, z_mag, z_gyro, z_gps_pos, z_gps_vel, gps_new: bool, u, dt: float,
@@ -97,6 +132,8 @@ class DelayedFusion:
         self._u.append(u_t)
         d = self.delay_steps
         core = self.core
+        if self._watch and self._early is None:
+            self._watch_step(z_gyro, dt)
         h = self._n - d                              # the core's step: valid time of its readings
         if h >= 1:
             # the readings valid at h were received at h + latency: index from the newest (n)
@@ -105,6 +142,15 @@ class DelayedFusion:
             core.step(z_mag, z_gyro, z_pos, z_vel, new, self._u[-1 - d], dt)
             self.skipped_names = core.skipped_names
             us = islice(self._u, 1, None)            # the inputs of h + 1 .. n (the deque holds d + 1)
+            ev = core.events
+            if len(ev) > len(self._known):           # the core's events of this step: known now
+                self._known.extend([self._n * dt] * (len(ev) - len(self._known)))
+            latched = core.detector.fault_flag
+            if latched and self._core_known_s is None:
+                self._core_known_s = self._n * dt
+            elif not latched and self._core_known_s is not None:
+                self._core_known_s = None            # the core re-admitted the gyro: watch again
+                self._reset_watch()
         else:
             us = self._u                             # no reading yet: X0 over every input so far
             self.skipped_names = ()
@@ -118,7 +164,47 @@ class DelayedFusion:
             s[2] = wrap_angle(s[2])
         self._x_out[:] = s
 
+    def _watch_step(self, z_gyro, dt: float) -> None:
+        """The stuck check on the gyro reading that has just arrived (valid latency_imu steps ago)."""
+        run = self._w_run
+        stuck_runs([float(z_gyro[0]), float(z_gyro[1]), float(z_gyro[2])], self._w_last, run, self._w_sat)
+        t_valid = (self._n - self.latency_imu_steps) * dt      # as the core's clock counts it
+        if not t_valid >= self._w_arm_s:
+            return
+        self._w_consec = self._w_consec + 1 if stuck_failing(run, *self._w_counts) else 0
+        if self._w_consec >= self._w_persist:
+            self._early = (t_valid, self._n * dt)
+            self._w_events.append({"event": "declared", "sensor": "gyro", "time_s": t_valid, "test": "stuck",
+                                   "known_s": self._n * dt, "at": "arrival"})
+
     # ------------------------------------------------------------------ outputs
+    @property
+    def fault_flag(self) -> bool:
+        """Gyro fault declared (latched): by the arrival watch or by the core."""
+        return self._early is not None or self.core.fault_flag
+
+    @property
+    def detection_time_s(self) -> float | None:
+        """Validity time [s] of the reading that showed the gyro fault (the earlier of the
+        watch's and the core's), None if none."""
+        times = [t for t in (self.core.detection_time_s, None if self._early is None else self._early[0])
+                 if t is not None]
+        return min(times) if times else None
+
+    @property
+    def detection_known_s(self) -> float | None:
+        """Flight time [s] at which the gyro fault was declared (the flag went up), None if none."""
+        times = [t for t in (self._core_known_s, None if self._early is None else self._early[1]) if t is not None]
+        return min(times) if times else None
+
+    @property
+    def events(self) -> list[dict]:
+        """The core's events, each with ``known_s`` (the flight time it came [s]), and the
+        arrival watch's, in the order they came."""
+        out = [dict(e, known_s=k) for e, k in zip(self.core.events, self._known)] + [dict(e) for e in self._w_events]
+        out.sort(key=lambda e: e["known_s"])
+        return out
+
     @property
     def x_hat(self) -> np.ndarray:
         """The horizon estimate propagated to the newest step [rad, rad/s, m, m/s]."""
@@ -143,7 +229,10 @@ class DelayedFusion:
                 "gps": [[[enc(float(v)) for v in zp], [enc(float(v)) for v in zv], new]
                         for zp, zv, new in self._gps],
                 "u": [list(uk) for uk in self._u], "x_out": [enc(float(v)) for v in self._x_out],
-                "skipped": list(self.skipped_names)}
+                "skipped": list(self.skipped_names), "known": list(self._known), "core_known": self._core_known_s,
+                "watch": {"last": [enc(v) for v in self._w_last], "run": list(self._w_run),
+                          "consec": self._w_consec, "early": None if self._early is None else list(self._early),
+                          "events": [dict(e) for e in self._w_events]}}
 
     def set_state(self, s: dict) -> None:
         if list(s.get("latency", [])) != [self.latency_imu_steps, self.latency_gps_steps]:
@@ -161,3 +250,11 @@ class DelayedFusion:
         self._u.extend(tuple(float(v) for v in uk) for uk in s["u"])
         self._x_out[:] = [float(v) for v in s["x_out"]]
         self.skipped_names = tuple(s["skipped"])
+        self._known = [float(v) for v in s["known"]]
+        self._core_known_s = None if s["core_known"] is None else float(s["core_known"])
+        w = s["watch"]
+        self._w_last = [float(v) for v in w["last"]]
+        self._w_run = [int(v) for v in w["run"]]
+        self._w_consec = int(w["consec"])
+        self._early = None if w["early"] is None else (float(w["early"][0]), float(w["early"][1]))
+        self._w_events = [dict(e) for e in w["events"]]

@@ -127,6 +127,38 @@ def nis3(nu, S) -> float:
     return y1 * y1 + y2 * y2 + y3 * y3
 
 
+def stuck_runs(z, last: list, run: list, sat: float) -> bool:
+    """Advance the stuck-output run lengths by one gyro reading; True if a value is not finite.
+
+    ``run[i]`` counts the bit-identical consecutive readings of axis i ending with ``z[i]``
+    (``last`` holds the previous reading; both are updated in place).  A non-finite value
+    ends its run (0); so does a reading at the clip (|z| >= ``sat`` [rad/s], 0 = no clip): a
+    rate past the range repeats the clip value, which is the gyro's saturation, not a stuck
+    output.  One implementation for :class:`GyroFaultDetector` and the arrival-time watch of
+    :class:`estimator_fmu.delay.DelayedFusion`."""
+    bad = False
+    for i in (0, 1, 2):
+        v = z[i]
+        if not math.isfinite(v):
+            run[i] = 0
+            bad = True
+        elif sat and abs(v) >= sat:
+            run[i] = 0
+        elif v == last[i]:
+            run[i] += 1
+        else:
+            run[i] = 1
+        last[i] = v
+    return bad
+
+
+def stuck_failing(run: list, stuck_count: int, joint_stuck_count: int) -> bool:
+    """The stuck check: a run of ``stuck_count`` identical readings on any axis, or of
+    ``joint_stuck_count`` on all three at once (0 = that check off)."""
+    return bool((stuck_count and (run[0] >= stuck_count or run[1] >= stuck_count or run[2] >= stuck_count))
+                or (joint_stuck_count and min(run) >= joint_stuck_count))
+
+
 def paper_likelihood(w, S, rho: float) -> tuple[float, tuple[float, float, float]]:
     """NL of eq. (47) and the per-axis L_i of eq. (46).
 
@@ -254,23 +286,9 @@ class GyroFaultDetector:
             Predicted gyro output h_gyro(X_bar) [rad/s].
         """
         z = [float(z_gyro[0]), float(z_gyro[1]), float(z_gyro[2])]
-        last, run = self._last, self._run
-        bad = False
-        # stuck-output run lengths (bit-identical consecutive readings per axis); a reading
-        # at the clip (a rate past the range) is the gyro's saturation, not a stuck output
-        sat = self._sat
-        for i in (0, 1, 2):
-            v = z[i]
-            if not math.isfinite(v):
-                run[i] = 0
-                bad = True
-            elif sat and abs(v) >= sat:
-                run[i] = 0
-            elif v == last[i]:
-                run[i] += 1
-            else:
-                run[i] = 1
-            last[i] = v
+        # stuck-output run lengths (bit-identical consecutive readings per axis)
+        run = self._run
+        bad = stuck_runs(z, self._last, run, self._sat)
         reasons = ["nan"] if bad else []
         if self._paper:
             w = z if self._w_meas else h_gyro
@@ -307,10 +325,7 @@ class GyroFaultDetector:
                     # S_g not positive definite (or a NaN in it): a test that cannot be
                     # evaluated fails; it is never a pass
                     reasons.append("nis_undefined")
-            st = self._stuck
-            if st and (run[0] >= st or run[1] >= st or run[2] >= st):
-                reasons.append("stuck")
-            elif self._joint and min(run) >= self._joint:
+            if stuck_failing(run, self._stuck, self._joint):
                 reasons.append("stuck")
         armed = t_s >= self._arm_s - 1e-9
         self.failing = armed and bool(reasons)

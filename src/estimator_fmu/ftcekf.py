@@ -345,6 +345,13 @@ class FTCEKF:
         return self.detector.detection_time_s
 
     @property
+    def detection_known_s(self) -> float | None:
+        """Time at which the estimator knew of the fault [s], None if none: here
+        :attr:`detection_time_s` (a reading's verdict comes at the reading's time; on a delayed
+        horizon it does not, estimator_fmu.delay)."""
+        return self.detector.detection_time_s
+
+    @property
     def skipped_names(self) -> tuple[str, ...]:
         """Input axes skipped at the last step for a non-finite reading (FMU names)."""
         return tuple(n for n, s in zip(AXIS_NAMES, self.skipped) if s)

@@ -176,7 +176,12 @@ class FTCEKF(ProjectSlave):
                      description="active filter: 1 = CEKF1 (gyro + the admitted sensors), 2 = CEKF2 (no gyro; "
                                  "the admitted magnetometer/GPS); active_sensors says which")
         self.real("detection_time_s", "output", unit="s",
-                  description="time the gyro fault was declared; -1 if none (yet)", start=-1.0)
+                  description="time the gyro fault was declared; -1 if none (yet). With a latency "
+                              "(latency_*_steps) the validity time of the reading that showed it", start=-1.0)
+        self.real("detection_known_s", "output", unit="s",
+                  description="time at which fault_flag went up; -1 if none (yet). Equal to detection_time_s "
+                              "without a latency; with one, later (the delayed horizon sees a reading late; a "
+                              "stuck gyro is caught as its readings arrive)", start=-1.0)
         # ------------------------------------------------ fault tolerance (every sensor)
         for sn in MONITORED_SENSORS:
             unit, words = _SENSOR_WORDS[sn]
@@ -512,6 +517,8 @@ class FTCEKF(ProjectSlave):
             self.detector_threshold_lower = float(det.lower_mean) if math.isfinite(det.lower_mean) else 0.0
         dt = core.detection_time_s
         self.detection_time_s = -1.0 if dt is None else dt + (self._t_origin_s or 0.0)
+        dk = core.detection_known_s
+        self.detection_known_s = -1.0 if dk is None else dk + (self._t_origin_s or 0.0)
         d.update(zip(_FT_OUT_NAMES, core.sensor_outputs()))
         self.active_sensors = core.active_sensors
         self.handover_reason = int(core.handover_reason)

@@ -140,7 +140,10 @@ def sensor_metrics(p: RunParams, t: np.ndarray, x_true: np.ndarray, x_hat: Optio
     or after the onset (the isolation matrix's column; the row is ``fault_sensor``);
     ``isolation_correct`` (:func:`isolation_correct`, and no false alarm);
     ``fault_detected`` / ``fault_detection_delay_s``: the failed sensor's (for "gps" either
-    receiver channel's) first declaration at or after the onset, minus the onset;
+    receiver channel's) first declaration at or after the onset, minus the onset, in flight time
+    (the events' ``known_s``: when the estimator knew; on a delayed horizon later than the
+    validity time ``time_s`` of the reading that showed it, estimator_fmu.delay), and
+    ``fault_detection_validity_delay_s`` the same on validity time (equal without a latency);
     ``ft_false_alarms``: declarations (first per sensor) before the onset or of a sensor that
     did not fail, ``ft_false_alarm_tests`` their "sensor:test" list, ``ft_false_alarm_time_s``
     the first; ``crashed``: the flight ended before its planned end;
@@ -151,9 +154,14 @@ def sensor_metrics(p: RunParams, t: np.ndarray, x_true: np.ndarray, x_hat: Optio
     tf, tf2 = p.fault_time, p.fault2_time
     eps = 1e-9
     first: dict = {}
+    known: dict = {}
     for e in events:
-        if e.get("event") == "declared" and e.get("sensor") in MONITORED_SENSORS and e["sensor"] not in first:
-            first[e["sensor"]] = (float(e["time_s"]), str(e.get("test", "")))
+        if e.get("event") == "declared" and e.get("sensor") in MONITORED_SENSORS:
+            s, ts = e["sensor"], float(e["time_s"])
+            if s not in first or ts < first[s][0]:
+                first[s] = (ts, str(e.get("test", "")))
+            k = float(e.get("known_s", ts))
+            known[s] = min(k, known.get(s, k))
     m: dict = {}
     for s in MONITORED_SENSORS:
         ts, test = first.get(s, (math.nan, ""))
@@ -171,13 +179,14 @@ def sensor_metrics(p: RunParams, t: np.ndarray, x_true: np.ndarray, x_hat: Optio
     m["ft_false_alarm_time_s"] = false[0][0] if false else math.nan
     primary = [s for s in after if s not in failed2 or s in failed]
     m["isolation_correct"] = bool(tf is not None and isolation_correct(p.fault_sensor, primary) and not false)
-    td = [first[s][0] for s in failed if s in first and first[s][0] >= tf - eps] if tf is not None else []
-    m["fault_detected"] = bool(td)
-    m["fault_detection_delay_s"] = (min(td) - tf) if td else math.nan
+    hit = [s for s in failed if s in first and first[s][0] >= tf - eps] if tf is not None else []
+    m["fault_detected"] = bool(hit)
+    m["fault_detection_delay_s"] = (min(known[s] for s in hit) - tf) if hit else math.nan
+    m["fault_detection_validity_delay_s"] = (min(first[s][0] for s in hit) - tf) if hit else math.nan
     if tf2 is not None:
-        td2 = [first[s][0] for s in failed2 if s in first and first[s][0] >= tf2 - eps]
-        m["fault2_detected"] = bool(td2)
-        m["fault2_detection_delay_s"] = (min(td2) - tf2) if td2 else math.nan
+        hit2 = [s for s in failed2 if s in first and first[s][0] >= tf2 - eps]
+        m["fault2_detected"] = bool(hit2)
+        m["fault2_detection_delay_s"] = (min(known[s] for s in hit2) - tf2) if hit2 else math.nan
     m["crashed"] = not bool(completed)
     # the events themselves (first 100), so the metrics above can be recomputed from a stored run
     m["ft_events"] = json.dumps(list(events)[:100], allow_nan=False)
@@ -194,7 +203,8 @@ def sensor_metrics(p: RunParams, t: np.ndarray, x_true: np.ndarray, x_hat: Optio
 def flight_metrics(p: RunParams, t: np.ndarray, x_true: np.ndarray, estimates: dict, stat: np.ndarray,
                    completed: bool, end_reason: str, detection_time_s: Optional[float],
                    detector_reason: str = "", pos_ref: Optional[np.ndarray] = None,
-                   monitor: Optional[dict] = None, events: Optional[list] = None) -> dict:
+                   monitor: Optional[dict] = None, events: Optional[list] = None,
+                   detection_known_s: Optional[float] = None) -> dict:
     """Per-run metrics (flat dict of scalars, NaN for "not applicable").
 
     Parameters
@@ -217,6 +227,13 @@ def flight_metrics(p: RunParams, t: np.ndarray, x_true: np.ndarray, estimates: d
     events : list, optional
         The estimator's events (FTCEKF.events); adds :func:`sensor_metrics`.
 
+    detection_known_s : float, optional
+        The flight time at which the gyro fault was declared [s] (LoopResult
+        ``extra["detection_known_s"]``); None = ``detection_time_s`` (no latency).
+        ``detection_time_s`` is the validity time of the reading that showed it: false alarms
+        and detections are told apart on it, ``detection_delay_s`` is on flight time
+        (``detection_known_s`` - onset) and ``detection_validity_delay_s`` on validity time.
+
     The gyro detection columns (``detected``, ``detection_delay_s``, ``false_alarm``,
     ``missed``, ``monitor_*``) are the gyro detector's, as before the every-sensor layer;
     the other sensors' are :func:`sensor_metrics`'s.
@@ -233,7 +250,9 @@ def flight_metrics(p: RunParams, t: np.ndarray, x_true: np.ndarray, estimates: d
     m["false_alarm"] = bool(fa)
     m["detected"] = bool(tf is not None and td is not None and not fa)
     m["missed"] = bool(m["fault_is_gyro"] and td is None)
-    m["detection_delay_s"] = float(td - tf) if m["detected"] else math.nan
+    tk = td if detection_known_s is None else detection_known_s
+    m["detection_delay_s"] = float(tk - tf) if m["detected"] else math.nan
+    m["detection_validity_delay_s"] = float(td - tf) if m["detected"] else math.nan
     m["detector_reason"] = detector_reason
     arm = p.arming_delay_s
     exp_end = t_end if tf is None else min(tf, t_end)

@@ -59,7 +59,7 @@ def run_task(task: dict) -> dict:
         m = flight_metrics(p, r.t, r.x_true, {"ftcekf": r.x_hat, "cekf1": r.extra["x_cekf1"],
                                              "cekf2": r.extra["x_cekf2"]}, r.statistic, r.completed,
                            r.end_reason, r.detection_time_s, r.extra["detector_reason"], r.ref_pos, mon,
-                           r.extra["events"])
+                           r.extra["events"], r.extra["detection_known_s"])
         m["error"] = ""
     except Exception as exc:  # a bug or an invalid value: keep the campaign going, record it
         m = {"completed": False, "end_reason": f"error: {type(exc).__name__}: {exc}", "error": repr(exc)}
@@ -246,14 +246,16 @@ def verify_fmu(spec: CampaignSpec, out_dir: Path, k: int, fmu_dir: Path, draws: 
         xh = np.column_stack([d[:, col[f"FTCEKF.{s}_hat"]] for s in STATE_NAMES])
         stat = d[:, col["FTCEKF.detector_statistic"]]
         det = float(d[-1, col["FTCEKF.detection_time_s"]]) if len(d) else -1.0
+        known = float(d[-1, col["FTCEKF.detection_known_s"]]) if len(d) else -1.0
         ref = np.column_stack([d[:, col[f"SMC.{a}_d"]] for a in ("x", "y", "z")])
         m_fmu = flight_metrics(p, t, xt, {"ftcekf": xh}, stat, res.completed, res.end_reason,
-                               None if det < 0 else det, "", ref)
+                               None if det < 0 else det, "", ref, detection_known_s=None if known < 0 else known)
         t0 = time.perf_counter()
         core = simulate(p.loop_config(), record=True)
         wall_core = time.perf_counter() - t0
         m_core = flight_metrics(p, core.t, core.x_true, {"ftcekf": core.x_hat}, core.statistic, core.completed,
-                                core.end_reason, core.detection_time_s, "", core.ref_pos)
+                                core.end_reason, core.detection_time_s, "", core.ref_pos,
+                                detection_known_s=core.extra["detection_known_s"])
         n = min(len(t), len(core.t))
         same_arrays = (len(t) == len(core.t) and np.array_equal(t, core.t) and np.array_equal(xt, core.x_true)
                        and np.array_equal(xh, core.x_hat))

@@ -14,7 +14,10 @@ Definitions
   ``chi2.ppf(0.95, 2k + 2) / 2 / hours`` (k = 0: 3.0 / hours, the rule of three).
 * missed detection: a gyro fault with no declaration by the end of the flight.
 * detection delay: declaration time minus the fault onset (the first sample at
-  or after fault_time_s).
+  or after fault_time_s), in flight time: when the estimator knew.  With a latency
+  (a delayed horizon, estimator_fmu.delay) that is later than the validity time of the
+  reading that showed it; ``validity_delay_s`` is the delay on that time base (equal
+  without a latency, and for results stored before it was recorded).
 * RMSE: per run and window (metrics.WINDOWS), then mean, standard deviation and
   95th percentile over the runs that reached the window.
 * ROC: per threshold of the grid (metrics.NIS_PFA_GRID / PAPER_MU_GRID), the
@@ -96,6 +99,9 @@ def detection_summary(cols: dict, idx=None, prefix: str = "") -> dict:
     hours = float(np.nansum(_col(cols, prefix + "exposure_h", i)[ok]))
     k = int(fa.sum())
     delays = _col(cols, prefix + "detection_delay_s", i)[detected]
+    # on the readings' validity time (a delayed horizon, estimator_fmu.delay; older results: the same)
+    vcol = prefix + "detection_validity_delay_s"
+    vdelays = _col(cols, vcol if vcol in cols else prefix + "detection_delay_s", i)[detected]
     reasons: dict[str, int] = {}
     for r in _col(cols, prefix + "detector_reason", i, "")[detected]:
         reasons[str(r) or "?"] = reasons.get(str(r) or "?", 0) + 1
@@ -111,7 +117,7 @@ def detection_summary(cols: dict, idx=None, prefix: str = "") -> dict:
         "false_alarms_per_h_upper95": poisson_upper95(k, hours),
         "detected": int(detected.sum()), "missed": int(missed.sum()),
         "false_alarm_before_gyro_fault": int((fa & gyro).sum()),
-        "delay_s": describe(delays), "reasons": reasons, "false_alarm_reasons": fa_reasons,
+        "delay_s": describe(delays), "validity_delay_s": describe(vdelays), "reasons": reasons, "false_alarm_reasons": fa_reasons,
         "false_alarm_times_s": describe(_col(cols, prefix + "detection_time_s", i)[fa]),
         "wall_time_s": describe(_col(cols, "wall_time_s", i)),
     }
@@ -276,6 +282,9 @@ def sensor_failure_summary(cols: dict, idx=None) -> list[dict]:
             "crashed": int(crashed.sum()), "completed": int((~crashed).sum()),
             "detected": int(detected.sum()),
             "delay_s": describe(_col(cols, "fault_detection_delay_s", j)[detected]),
+            "validity_delay_s": describe(_col(cols, "fault_detection_validity_delay_s"
+                                              if "fault_detection_validity_delay_s" in cols
+                                              else "fault_detection_delay_s", j)[detected]),
             "isolation": iso, "isolation_correct": int(correct.sum()),
             "isolation_correct_fraction": float(correct.mean()) if len(j) else None,
             "false_alarm_runs": int(fa.sum()), "false_alarm_tests": fa_tests, "readmitted": readmit,
