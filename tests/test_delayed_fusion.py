@@ -212,6 +212,7 @@ def test_arrival_watch_state_round_trip_and_reset():
     p, v = _split(z[n - 1 - lg])[2:]
     a.step(m, gy, p, v, False, u[n - 1], TS)
     assert a._early is None and a.detection_known_s is None
+    assert [e for e in a.events if e.get("at") == "arrival"]     # its declaration stays on record
     assert not DelayedFusion(FTCEKF(), 2, 2)._watch
     assert not DelayedFusion(FTCEKF(), 3, 1)._watch
 

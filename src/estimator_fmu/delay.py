@@ -100,6 +100,7 @@ class DelayedFusion:
         self._w_persist = cfg.persistence
         self._w_arm_s = cfg.arming_delay_s - 1e-9
         self._reset_watch()
+        self._w_events: list[dict] = []          # the watch's declarations (kept across its resets)
         self._known: list[float] = []            # flight time [s] at which each core event came
         self._core_known_s: float | None = None  # flight time at which the core's detector latched
 
@@ -108,7 +109,6 @@ class DelayedFusion:
         self._w_run = [0, 0, 0]
         self._w_consec = 0
         self._early: tuple[float, float] | None = None     # (validity time, flight time) [s]
-        self._w_events: list[dict] = []
 
     # ------------------------------------------------------------------ step
     def step(self, z_mag, z_gyro, z_gps_pos, z_gps_vel, gps_new: bool, u, dt: float,
@@ -132,8 +132,8 @@ class DelayedFusion:
         self._u.append(u_t)
         d = self.delay_steps
         core = self.core
-        if self._watch and self._early is None:
-            self._watch_step(z_gyro, dt)
+        if self._watch and self._early is None and self._core_known_s is None:
+            self._watch_step(z_gyro, dt)             # (until the watch or the core has declared)
         h = self._n - d                              # the core's step: valid time of its readings
         if h >= 1:
             # the readings valid at h were received at h + latency: index from the newest (n)
