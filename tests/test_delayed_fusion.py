@@ -57,7 +57,8 @@ def test_delayed_readings_fused_at_their_time_equal_undelayed_fusion(li, lg):
 def test_slave_without_latency_is_the_core_and_with_it_the_wrapper():
     assert isinstance(make_slave().core, FTCEKF)
     s = make_slave(latency_imu_steps=1, latency_gps_steps=1)
-    assert isinstance(s.core, DelayedFusion) and s.core.delay_steps == 1
+    assert isinstance(s.core, DelayedFusion) and s.core.delay_steps == 1 and not s.core.output_correction
+    assert make_slave(latency_gps_steps=10, output_correction=True).core.output_correction
 
 
 def test_slave_state_round_trip_with_latency():
@@ -234,3 +235,48 @@ def test_slave_outputs_the_flight_time_of_the_declaration():
             assert s.detection_known_s == s.detection_time_s
         else:
             assert s.detection_time_s == pytest.approx(s.detection_known_s - li * TS, abs=1e-9)
+
+
+@pytest.mark.parametrize("li", [0, 2])
+def test_output_correction_uses_each_reading_from_its_arrival_and_never_touches_the_core(li):
+    """output_correction: a gyro reading valid at step j (arriving at j + li) changes the output
+    from the step it arrives, while the horizon (10 steps behind) has not reached it, and the core
+    not at all; before it arrives the outputs are equal.  Its state survives a round trip."""
+    lg, j = 10, 400
+    z, g, u, _ = flight_inputs(4.3)
+    zb = z.copy()
+    zb[j, 3] += 0.05                                   # the gyro's x reading valid at j [rad/s]
+    n = len(z)
+    a, b = DelayedFusion(FTCEKF(), li, lg, True), DelayedFusion(FTCEKF(), li, lg, True)
+    plain = DelayedFusion(FTCEKF(), li, lg)
+    assert a.output_correction and not plain.output_correction
+    seen = {}
+
+    def watch(k, w):
+        if w is b:
+            seen[k] = (w.x_hat.copy(), w.core.get_state())
+    outs = {}
+    _fly_delayed(a, z, g, u, li, lg, j + li + 3, lambda k, w: outs.setdefault(k, (w.x_hat.copy(), w.core.get_state())))
+    _fly_delayed(b, zb, g, u, li, lg, j + li + 3, watch)
+    _fly_delayed(plain, z, g, u, li, lg, j + li + 3)
+    for k in range(j + li - 3, j + li + 3):
+        same_out = np.array_equal(outs[k][0], seen[k][0])
+        assert same_out == (k < j + li), k
+        assert outs[k][1] == seen[k][1], k            # the core: the horizon has not reached j
+    assert a.core.get_state() == plain.core.get_state()
+    assert not np.array_equal(a.x_hat, plain.x_hat)
+    # round trip of the wrapper with its gain
+    c = DelayedFusion(FTCEKF(), li, lg, True)
+    c.set_state(a.get_state())
+    for w in (a, c):
+        _fly_delayed_from(w, z, g, u, li, lg, j + li + 3, j + li + 20)
+    np.testing.assert_array_equal(a.x_hat, c.x_hat)
+    assert a.get_state() == c.get_state()
+    assert not DelayedFusion(FTCEKF(), 3, 3, True).output_correction      # nothing arrives ahead
+
+
+def _fly_delayed_from(w, z, g, u, li, lg, k0, k1):
+    for k in range(k0, k1):
+        m, gy = _split(z[k - li])[:2]
+        p, v = _split(z[k - lg])[2:]
+        w.step(m, gy, p, v, g[k - lg], u[k], TS)

@@ -77,6 +77,8 @@ class LoopConfig:
     #: latencies [filter periods] the estimator fuses at their time of validity (estimator_fmu.delay)
     latency_imu_steps: int = 0
     latency_gps_steps: int = 0
+    #: the delayed-fusion output corrected by the readings ahead of the horizon (estimator_fmu.delay)
+    output_correction: bool = False
 
 
 def scenario_loop_config(scn, stop_time_s: Optional[float] = None) -> LoopConfig:
@@ -238,7 +240,7 @@ def simulate(cfg: LoopConfig, record: Record | bool = Record.TRACE, record_filte
         est = FTCEKF(cfg.tuning, cfg.detector, cfg.estimator_mode, cfg.model_params, monitor=cfg.monitor,
                      fault_tolerance=cfg.fault_tolerance, noise_profile=cfg.noise)
         if cfg.latency_imu_steps or cfg.latency_gps_steps:
-            est = DelayedFusion(est, cfg.latency_imu_steps, cfg.latency_gps_steps)
+            est = DelayedFusion(est, cfg.latency_imu_steps, cfg.latency_gps_steps, cfg.output_correction)
     wind_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x77696E64]))
     w = cfg.wind
     gust = np.zeros(3)

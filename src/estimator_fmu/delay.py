@@ -27,6 +27,17 @@ Two things put the gyro's declaration back on the flight's time base:
   core's own stuck check, on the same readings, would see it: :attr:`fault_flag` goes up
   at once.  The core's estimate is not changed (it has not reached those readings; its
   own test declares the fault when it does);
+* **the output corrector** (``output_correction``, off by default): the readings
+  that arrive ahead of the horizon (the magnetometer and the gyro when only the GPS is
+  late) also correct the output as it is pushed to the present: after each model step
+  of the push, x += K (z - h(x)) with the readings valid then (the magnetometer's, and
+  the gyro's until it is declared) and K the active filter's gain of its last update
+  without a GPS reading (with a GPS reading every period: of its last update; fixed over
+  the push: no covariance is propagated), the
+  augmented states held at the horizon's values.  PX4's EKF2 drives its output
+  predictor with the IMU in the same way; here the gyro is a measurement, not the
+  model's input, so it enters through the filter's own gain.  It changes the output
+  only, never the core;
 * **known times**: :attr:`detection_known_s` and each event's ``known_s`` are the
   flight time at which the estimator knew (``time_s`` stays the reading's validity
   time).  Without a latency the two are equal.
@@ -47,6 +58,7 @@ from itertools import islice
 import numpy as np
 
 from estimator_fmu.detector import stuck_failing, stuck_runs
+from estimator_fmu.measurement import screen_measurements
 from plant_fmu.dynamics import wrap_angle
 
 #: Largest latency [steps] the buffers take.
@@ -70,9 +82,12 @@ class DelayedFusion:
     latency_imu_steps, latency_gps_steps : int
         Latency of the magnetometer and gyro readings, and of the GPS readings
         [steps of the filter period], >= 0, at most :data:`MAX_LATENCY_STEPS`.
+    output_correction : bool
+        Correct the output with the readings ahead of the horizon (module docstring).
     """
 
-    def __init__(self, core, latency_imu_steps: int, latency_gps_steps: int) -> None:
+    def __init__(self, core, latency_imu_steps: int, latency_gps_steps: int,
+                 output_correction: bool = False) -> None:
         for name, v in (("latency_imu_steps", latency_imu_steps), ("latency_gps_steps", latency_gps_steps)):
             if int(v) != v or not 0 <= v <= MAX_LATENCY_STEPS:
                 raise ValueError(f"{name}: must be an integer in [0, {MAX_LATENCY_STEPS}], got {v!r}")
@@ -101,6 +116,13 @@ class DelayedFusion:
         self._w_arm_s = cfg.arming_delay_s - 1e-9
         self._reset_watch()
         self._w_events: list[dict] = []          # the watch's declarations (kept across its resets)
+        # the output corrector: on only where readings arrive ahead of the horizon
+        self.output_correction = bool(output_correction) and d > self.latency_imu_steps
+        self._gain_T: np.ndarray | None = None   # K^T of the active filter's last update without GPS
+        self._gain_mode = 0                      # the active_mode it came from
+        self._gain_gps = False                   # and whether that update fused a GPS reading
+        self._zs = np.zeros(12)
+        self._vs = np.zeros(12)
         self._known: list[float] = []            # flight time [s] at which each core event came
         self._core_known_s: float | None = None  # flight time at which the core's detector latched
 
@@ -142,6 +164,15 @@ class DelayedFusion:
             core.step(z_mag, z_gyro, z_pos, z_vel, new, self._u[-1 - d], dt)
             self.skipped_names = core.skipped_names
             us = islice(self._u, 1, None)            # the inputs of h + 1 .. n (the deque holds d + 1)
+            if self.output_correction:
+                kt = core.active.last_gain_T
+                mode = core.active_mode
+                # the last gain without a GPS reading; one with a GPS reading only until there is one
+                # (a GPS every period leaves none without)
+                if kt is not None and (not new or self._gain_gps or mode != self._gain_mode or self._gain_T is None):
+                    self._gain_T = kt.copy()
+                    self._gain_mode = mode
+                    self._gain_gps = bool(new)
             ev = core.events
             if len(ev) > len(self._known):           # the core's events of this step: known now
                 self._known.extend([self._n * dt] * (len(ev) - len(self._known)))
@@ -157,12 +188,50 @@ class DelayedFusion:
         s = core.x_hat.tolist()
         try:
             # the active filter's process model (the paper's, or with the airframe: its lag state too)
-            s = core.active.propagate(s, us, dt)
+            fix = self._corrector(h) if self.output_correction and h >= 1 and self._gain_T is not None else None
+            s = core.active.propagate(s, us, dt, fix)
         except (ValueError, OverflowError):
             s = [math.nan] * len(s)
         if not -math.pi <= s[2] < math.pi and math.isfinite(s[2]):
             s[2] = wrap_angle(s[2])
         self._x_out[:] = s
+
+    def _corrector(self, h: int):
+        """The ``after_step`` of the push from the horizon h to the present (output corrector):
+        after the step to h + 1 + i, x += K (z - h(x)) with the readings valid at h + 1 + i."""
+        core = self.core
+        f = core.active
+        kt = self._gain_T
+        if kt.shape != (f.z.size, f.x.size):
+            return None                               # a gain of another layout (the filters differ)
+        stack, x_aug = f.stack, f.x.copy()
+        z, mask, hx, H = np.empty(f.z.size), np.empty(f.z.size), np.empty(f.z.size), np.empty(f.H.shape)
+        zs, vs = self._zs, self._vs
+        imu, li, d = self._imu, self.latency_imu_steps, self.delay_steps
+        no_gyro = self.fault_flag or core.active_mode == 2
+        no_mag = "mag" in core.excluded
+        sat = core._gyro_sat
+        nan3 = (math.nan,) * 3
+
+        def fix(i: int, s1: list) -> list:
+            # the readings valid at h + 1 + i arrived at h + 1 + i + li: (d - 1 - i - li) steps before
+            # the newest; not yet arrived when that is < 0
+            back = d - 1 - i - li
+            if back < 0:
+                return s1
+            z_mag, z_gyro = imu[-1 - back]
+            screen_measurements(z_mag, z_gyro, nan3, nan3, False, zs, vs)
+            if no_mag:
+                vs[0:3] = 0.0
+            if no_gyro or (sat and max(abs(zs[3]), abs(zs[4]), abs(zs[5])) >= sat):
+                vs[3:6] = 0.0
+            stack.gather(zs, vs, z, mask)
+            x_aug[:12] = s1
+            stack.evaluate(x_aug, hx, H)
+            np.subtract(z, hx, z)
+            np.multiply(z, mask, z)
+            return (x_aug[:12] + np.dot(z, kt)[:12]).tolist()
+        return fix
 
     def _watch_step(self, z_gyro, dt: float) -> None:
         """The stuck check on the gyro reading that has just arrived (valid latency_imu steps ago)."""
@@ -232,7 +301,9 @@ class DelayedFusion:
                 "skipped": list(self.skipped_names), "known": list(self._known), "core_known": self._core_known_s,
                 "watch": {"last": [enc(v) for v in self._w_last], "run": list(self._w_run),
                           "consec": self._w_consec, "early": None if self._early is None else list(self._early),
-                          "events": [dict(e) for e in self._w_events]}}
+                          "events": [dict(e) for e in self._w_events]},
+                "gain_T": None if self._gain_T is None else [[enc(float(v)) for v in row] for row in self._gain_T],
+                "gain_mode": self._gain_mode, "gain_gps": self._gain_gps}
 
     def set_state(self, s: dict) -> None:
         if list(s.get("latency", [])) != [self.latency_imu_steps, self.latency_gps_steps]:
@@ -258,3 +329,7 @@ class DelayedFusion:
         self._w_consec = int(w["consec"])
         self._early = None if w["early"] is None else (float(w["early"][0]), float(w["early"][1]))
         self._w_events = [dict(e) for e in w["events"]]
+        g = s.get("gain_T")
+        self._gain_T = None if g is None else np.array([[float(v) for v in row] for row in g])
+        self._gain_mode = int(s.get("gain_mode", 0))
+        self._gain_gps = bool(s.get("gain_gps", False))

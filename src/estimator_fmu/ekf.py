@@ -233,6 +233,9 @@ class CEKF:
         self.learn_mask: np.ndarray | None = None
         self.healthy = True
         self.update_ok = True       # False if S was not positive definite at the last update
+        #: K^T (m, n) of the last successful update (None before it): the gain the delayed-fusion
+        #: output corrector applies to the readings ahead of the horizon (estimator_fmu.delay)
+        self.last_gain_T: np.ndarray | None = None
         #: times the Euler angles were mapped back to theta in [-pi/2, pi/2] (:meth:`_principal_branch`)
         self.branch_flips = 0
         # measurement buffers
@@ -432,30 +435,31 @@ class CEKF:
             return None
         return tuple(self._ua.tolist())
 
-    def propagate(self, s, inputs, dt_s: float) -> list:
+    def propagate(self, s, inputs, dt_s: float, after_step=None) -> list:
         """The state ``s`` (12,) pushed through the process model over ``inputs`` (each held
         for ``dt_s`` [s]), from this filter's applied input; no covariance, nothing of the
-        filter changes (the delayed-fusion output, estimator_fmu.delay)."""
+        filter changes (the delayed-fusion output, estimator_fmu.delay).  ``after_step(i, s)``,
+        if given, is called after the i-th step with the state (a list of 12) and returns the
+        state to go on from (the output corrector's readings)."""
         s = list(s)
+        k = None if self._kf is None else self._x.item(self._kf)
         if self._aero is None:
-            k = None if self._kf is None else self._x.item(self._kf)
-            for u in inputs:
+            for i, u in enumerate(inputs):
                 s1 = list(self.model.rk4_tuple(s, u, dt_s, 1))
                 if k is not None:
                     self._add_force_gain(k, s, s1, dt_s)
-                s = s1
+                s = s1 if after_step is None else after_step(i, s1)
             return list(s)
         ua = self.u_applied
         wind = _STILL_AIR if self._wind is None else (self._x.item(self._wind), self._x.item(self._wind + 1), 0.0)
         if self._gust is not None:       # the gust held over the (latency-long) horizon
             wind = (wind[0] + self._x.item(self._gust), wind[1] + self._x.item(self._gust + 1), 0.0)
-        k = None if self._kf is None else self._x.item(self._kf)
-        for u in inputs:
+        for i, u in enumerate(inputs):
             s1, ua = airframe_rk4(self._aero, tuple(s), u, u if ua is None else ua, dt_s, 1, wind)
             s1 = list(s1)
             if k is not None:
                 self._add_force_gain(k, s, s1, dt_s)
-            s = s1
+            s = s1 if after_step is None else after_step(i, s1)
         return list(s)
 
     def _put_drag_phi(self, vx: float, vy: float, dt_s: float) -> None:
@@ -625,6 +629,7 @@ class CEKF:
             return False
         if self.learn_mask is not None:
             np.multiply(KT, self.learn_mask, KT)    # held states: zero gain rows
+        self.last_gain_T = KT                       # (dposv's new array: kept, not copied)
         K = KT.T
         # eq. (34): X_hat = X_bar + K_k (Z_k - H_k X_bar)  (EKF: the innovation uses h(X_bar))
         np.dot(K, self.nu, self._dx)

@@ -341,6 +341,11 @@ class FTCEKF(ProjectSlave):
                                      "on a horizon delayed by the larger latency and its estimate propagated to "
                                      "t on the model (estimator_fmu.delay); 0 and 0 = undelayed fusion. A host "
                                      "that steps every FMU at once (Jacobi) delivers readings one period late: 1")
+        self.boolean("output_correction", "parameter", start=False,
+                     description="with latency_gps_steps > latency_imu_steps: the magnetometer and gyro readings "
+                                 "ahead of the delayed horizon also correct the output as it is propagated to t "
+                                 "(the active filter's last gain without GPS, fixed; the gyro's until it is "
+                                 "declared); false = the output is the horizon estimate propagated on the model")
         self.boolean("keep_last_attitude", "parameter", start=_FT.keep_last_attitude,
                      description="once the gyro is declared, a windowed test does not exclude a magnetometer "
                                  "that still reads an Earth-strength field (the last attitude sensor); a dead "
@@ -452,7 +457,7 @@ class FTCEKF(ProjectSlave):
                 if li < 0 or lg < 0 or max(li, lg) > MAX_LATENCY_STEPS:
                     raise SlaveError(f"latency_imu_steps = {li}, latency_gps_steps = {lg}: each must be in "
                                      f"[0, {MAX_LATENCY_STEPS}]")
-                core = DelayedFusion(core, li, lg)
+                core = DelayedFusion(core, li, lg, bool(self.output_correction))
         except ConfigError as exc:
             var = _FIELD_TO_VARIABLE.get(exc.field, exc.field)
             raise SlaveError(f"{var}: {str(exc).split(': ', 1)[1]}") from exc

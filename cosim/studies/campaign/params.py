@@ -209,6 +209,9 @@ class RunParams:
     #: GPS readings fused at their time of validity this many periods back (estimator_fmu.delay;
     #: the ``realistic`` receiver's latency is 10); 0 = fused as current readings
     latency_gps_steps: int = 0
+    #: with a latency: the output corrected by the magnetometer and gyro readings ahead of the
+    #: delayed horizon (estimator_fmu.delay's output corrector)
+    output_correction: bool = False
     #: augmented filter states (estimator_fmu.states): gyro bias, magnetometer hard-iron offset,
     #: unmodelled angular / linear accelerations; their random-walk variances per step (None =
     #: FilterTuning's defaults) and the time before which the bias states are held [s]
@@ -457,7 +460,7 @@ class RunParams:
             model_params=TABLE4, tuning=self.tuning(), detector=self.detector(), monitor=self.monitor(),
             fault_tolerance=self.fault_tolerance_config(),
             estimator_mode=self.estimator_mode, feedback=self.feedback, latency_gps_steps=self.latency_gps_steps,
-            airframe=self.airframe_config(), gains=self.smc_gains(),
+            output_correction=self.output_correction, airframe=self.airframe_config(), gains=self.smc_gains(),
             wind=WindConfig((float(self.wind_x_m_s), float(self.wind_y_m_s), float(self.wind_z_m_s)),
                             float(self.gust_sigma_m_s), float(self.gust_tau_s)))
 
@@ -511,6 +514,8 @@ class RunParams:
                         f"persistence_{sn}": self.ft_persistence})
         est.update(noise_profile=self.noise, nis_calibration_s=float(self.nis_calibration_s),
                    latency_gps_steps=int(self.latency_gps_steps))
+        if self.output_correction:
+            est.update(output_correction=True)
         if not self.quantized_stuck:
             est.update(lsb_gyro_rad_s=0.0, lsb_mag_uT=0.0)
         est.update(self.process_airframe_values())
@@ -626,7 +631,7 @@ def check_value(name: str, value: Any, where: str) -> Any:
 _HASH_OMIT_AT_DEFAULT = (("airframe",) + AIRFRAME_OVERRIDES
                          + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states",
                             "gyro_scale_states", "torque_gain_states", "gust_states", "torque_gain_all_terms",
-                            "force_gain_states", "keep_last_attitude", "handover_state", "estimator_airframe",
+                            "force_gain_states", "keep_last_attitude", "handover_state", "output_correction", "estimator_airframe",
                             "smc_attitude_k_over_sigma_1_s",
                             "ft_window_gps_pos")
                          + _AUG_OPTIONAL)
