@@ -280,3 +280,21 @@ def _fly_delayed_from(w, z, g, u, li, lg, k0, k1):
         m, gy = _split(z[k - li])[:2]
         p, v = _split(z[k - lg])[2:]
         w.step(m, gy, p, v, g[k - lg], u[k], TS)
+
+
+def test_output_correction_stops_when_the_gyro_is_declared():
+    """Once the gyro is declared (here by the arrival watch, before the horizon reaches the
+    failure) the push is the model's alone: the corrected output equals the plain one."""
+    li, lg = 0, 10
+    z, g, u, _ = flight_inputs(6.3, faults=(FaultSpec("gyro", "stuck", t_fault_s=6.0),))
+    n = len(z)
+    outs = {}
+    for oc in (False, True):
+        w = DelayedFusion(FTCEKF(), li, lg, oc)
+        _fly_delayed(w, z, g, u, li, lg, n, lambda k, w: outs.setdefault(oc, {}).__setitem__(
+            k, (w.x_hat.copy(), w.fault_flag)))
+    rose = min(k for k, (_, f) in outs[True].items() if f)
+    assert rose < n - 5
+    for k in range(rose - 3, n):
+        same = np.array_equal(outs[True][k][0], outs[False][k][0])
+        assert same == (k >= rose), k

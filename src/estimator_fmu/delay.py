@@ -30,14 +30,15 @@ Two things put the gyro's declaration back on the flight's time base:
 * **the output corrector** (``output_correction``, off by default): the readings
   that arrive ahead of the horizon (the magnetometer and the gyro when only the GPS is
   late) also correct the output as it is pushed to the present: after each model step
-  of the push, x += K (z - h(x)) with the readings valid then (the magnetometer's, and
-  the gyro's until it is declared) and K the active filter's gain of its last update
+  of the push, x += K (z - h(x)) with the readings valid then (the magnetometer's and
+  the gyro's) and K the active filter's gain of its last update
   without a GPS reading (with a GPS reading every period: of its last update; fixed over
   the push: no covariance is propagated), the
   augmented states held at the horizon's values.  PX4's EKF2 drives its output
   predictor with the IMU in the same way; here the gyro is a measurement, not the
-  model's input, so it enters through the filter's own gain.  It changes the output
-  only, never the core;
+  model's input, so it enters through the filter's own gain.  Only while the gyro is
+  used: once it is declared (or CEKF2 flies) the push is the model's alone.  It
+  changes the output only, never the core;
 * **known times**: :attr:`detection_known_s` and each event's ``known_s`` are the
   flight time at which the estimator knew (``time_s`` stays the reading's validity
   time).  Without a latency the two are equal.
@@ -208,7 +209,10 @@ class DelayedFusion:
         z, mask, hx, H = np.empty(f.z.size), np.empty(f.z.size), np.empty(f.z.size), np.empty(f.H.shape)
         zs, vs = self._zs, self._vs
         imu, li, d = self._imu, self.latency_imu_steps, self.delay_steps
-        no_gyro = self.fault_flag or core.active_mode == 2
+        if self.fault_flag or core.active_mode == 2:
+            # without the gyro the push stays on the model: the magnetometer alone (CEKF2's gain)
+            # made 93's output worse after the failure (docs/campaigns.md)
+            return None
         no_mag = "mag" in core.excluded
         sat = core._gyro_sat
         nan3 = (math.nan,) * 3
@@ -223,7 +227,7 @@ class DelayedFusion:
             screen_measurements(z_mag, z_gyro, nan3, nan3, False, zs, vs)
             if no_mag:
                 vs[0:3] = 0.0
-            if no_gyro or (sat and max(abs(zs[3]), abs(zs[4]), abs(zs[5])) >= sat):
+            if sat and max(abs(zs[3]), abs(zs[4]), abs(zs[5])) >= sat:
                 vs[3:6] = 0.0
             stack.gather(zs, vs, z, mask)
             x_aug[:12] = s1

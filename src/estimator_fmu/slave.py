@@ -344,8 +344,9 @@ class FTCEKF(ProjectSlave):
         self.boolean("output_correction", "parameter", start=False,
                      description="with latency_gps_steps > latency_imu_steps: the magnetometer and gyro readings "
                                  "ahead of the delayed horizon also correct the output as it is propagated to t "
-                                 "(the active filter's last gain without GPS, fixed; the gyro's until it is "
-                                 "declared); false = the output is the horizon estimate propagated on the model")
+                                 "(the active filter's last gain without GPS, fixed), while the gyro is used (not "
+                                 "after its declaration); false = the output is the horizon estimate propagated on "
+                                 "the model")
         self.boolean("keep_last_attitude", "parameter", start=_FT.keep_last_attitude,
                      description="once the gyro is declared, a windowed test does not exclude a magnetometer "
                                  "that still reads an Earth-strength field (the last attitude sensor); a dead "
