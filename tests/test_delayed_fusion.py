@@ -242,8 +242,8 @@ def test_output_correction_uses_each_reading_from_its_arrival_and_never_touches_
     """output_correction: a gyro reading valid at step j (arriving at j + li) changes the output
     from the step it arrives, while the horizon (10 steps behind) has not reached it, and the core
     not at all; before it arrives the outputs are equal.  Its state survives a round trip."""
-    lg, j = 10, 400
-    z, g, u, _ = flight_inputs(4.3)
+    lg, j = 10, 530                                    # after the arming (5 s): the corrector is on
+    z, g, u, _ = flight_inputs(5.6)
     zb = z.copy()
     zb[j, 3] += 0.05                                   # the gyro's x reading valid at j [rad/s]
     n = len(z)
@@ -273,6 +273,18 @@ def test_output_correction_uses_each_reading_from_its_arrival_and_never_touches_
     np.testing.assert_array_equal(a.x_hat, c.x_hat)
     assert a.get_state() == c.get_state()
     assert not DelayedFusion(FTCEKF(), 3, 3, True).output_correction      # nothing arrives ahead
+    # before the arming the push is the model's: the filters still converge from X0
+    early = [k for k in outs if k < 400]
+    assert early and all(np.array_equal(outs[k][0], _plain_outputs(z, g, u, li, lg)[k]) for k in early[-3:])
+
+
+def _plain_outputs(z, g, u, li, lg, cache={}):
+    key = (li, lg)
+    if key not in cache:
+        w, out = DelayedFusion(FTCEKF(), li, lg), {}
+        _fly_delayed(w, z, g, u, li, lg, 400, lambda k, w: out.__setitem__(k, w.x_hat.copy()))
+        cache[key] = out
+    return cache[key]
 
 
 def _fly_delayed_from(w, z, g, u, li, lg, k0, k1):

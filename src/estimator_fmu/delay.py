@@ -37,7 +37,9 @@ Two things put the gyro's declaration back on the flight's time base:
   augmented states held at the horizon's values.  PX4's EKF2 drives its output
   predictor with the IMU in the same way; here the gyro is a measurement, not the
   model's input, so it enters through the filter's own gain.  Only while the gyro is
-  used: once it is declared (or CEKF2 flies) the push is the model's alone.  It
+  used, and from the detector's arming on (``arming_delay_s``: while the filters still
+  converge from X0 their gains are large, and 93 lost a flight 0.7 s after take-off):
+  once the gyro is declared (or CEKF2 flies) the push is the model's alone.  It
   changes the output only, never the core;
 * **known times**: :attr:`detection_known_s` and each event's ``known_s`` are the
   flight time at which the estimator knew (``time_s`` stays the reading's validity
@@ -189,7 +191,8 @@ class DelayedFusion:
         s = core.x_hat.tolist()
         try:
             # the active filter's process model (the paper's, or with the airframe: its lag state too)
-            fix = self._corrector(h) if self.output_correction and h >= 1 and self._gain_T is not None else None
+            fix = (self._corrector(h) if self.output_correction and h * dt >= self._w_arm_s
+                   and self._gain_T is not None else None)
             s = core.active.propagate(s, us, dt, fix)
         except (ValueError, OverflowError):
             s = [math.nan] * len(s)
@@ -201,6 +204,10 @@ class DelayedFusion:
         """The ``after_step`` of the push from the horizon h to the present (output corrector):
         after the step to h + 1 + i, x += K (z - h(x)) with the readings valid at h + 1 + i."""
         core = self.core
+        if self.fault_flag or core.active_mode == 2:
+            # without the gyro the push stays on the model: the magnetometer alone (CEKF2's gain)
+            # made 93's output worse after the failure (docs/campaigns.md)
+            return None
         f = core.active
         kt = self._gain_T
         if kt.shape != (f.z.size, f.x.size):
@@ -209,10 +216,6 @@ class DelayedFusion:
         z, mask, hx, H = np.empty(f.z.size), np.empty(f.z.size), np.empty(f.z.size), np.empty(f.H.shape)
         zs, vs = self._zs, self._vs
         imu, li, d = self._imu, self.latency_imu_steps, self.delay_steps
-        if self.fault_flag or core.active_mode == 2:
-            # without the gyro the push stays on the model: the magnetometer alone (CEKF2's gain)
-            # made 93's output worse after the failure (docs/campaigns.md)
-            return None
         no_mag = "mag" in core.excluded
         sat = core._gyro_sat
         nan3 = (math.nan,) * 3
