@@ -357,7 +357,12 @@ def test_a_c_host_runs_each_fmu_with_libpython_preloaded(c_host, fresh_python, f
     argv = [str(c_host), str(d), name, md.guid, str(vr), "100"]
     site = subprocess.run([str(fresh_python), "-c", "import numpy, os; print(os.path.dirname(os.path.dirname("
                            "numpy.__file__)))"], capture_output=True, text=True, check=True).stdout.strip()
-    base = {"PATH": "/usr/bin:/bin"}
+    # the BLAS kernel choice travels with the host's environment, as it would for a user: on a
+    # machine with OPENBLAS_CORETYPE set, a host without it runs OpenBLAS's kernels for the
+    # detected CPU and the estimate differs in its last digits (seen: psi_hat -1.0471975511965812
+    # against -1.0471975511965719), a difference of machines, not of hosts
+    blas = {k: v for k, v in os.environ.items() if k.startswith(("OPENBLAS_", "GOTO", "OMP_", "MKL_"))}
+    base = {"PATH": "/usr/bin:/bin", **blas}
     bare = subprocess.run(argv, capture_output=True, text=True, env=base, timeout=120)
     assert bare.returncode == 3 and re.search(r"undefined symbol: _?Py", bare.stdout), bare.stdout
     libpath = subprocess.run(argv, capture_output=True, text=True, timeout=120,

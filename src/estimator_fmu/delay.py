@@ -38,7 +38,8 @@ Two things put the gyro's declaration back on the flight's time base:
   predictor with the IMU in the same way; here the gyro is a measurement, not the
   model's input, so it enters through the filter's own gain.  Only while the gyro is
   used, and from the detector's arming on (``arming_delay_s``: while the filters still
-  converge from X0 their gains are large, and 93 lost a flight 0.7 s after take-off):
+  converge from X0 their gains are large: corrected from take-off, 93 lost three of its
+  50 flights 0.6-1.1 s after it):
   once the gyro is declared (or CEKF2 flies) the push is the model's alone.  It
   changes the output only, never the core;
 * **known times**: :attr:`detection_known_s` and each event's ``known_s`` are the
