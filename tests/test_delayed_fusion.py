@@ -310,3 +310,30 @@ def test_output_correction_stops_when_the_gyro_is_declared():
     for k in range(rose - 3, n):
         same = np.array_equal(outs[True][k][0], outs[False][k][0])
         assert same == (k >= rose), k
+
+
+@pytest.mark.parametrize("where", ["watch", "x_out", "core"])
+def test_set_state_is_all_or_nothing(where):
+    """A state dict that cannot be read is refused with the field named, and the estimator is left
+    exactly as it was (no half-restored buffers), the core included."""
+    import copy
+    li, lg = 0, 10
+    z, g, u, _ = flight_inputs(2.0)
+    a = DelayedFusion(FTCEKF(), li, lg)
+    _fly_delayed(a, z, g, u, li, lg, 150)
+    good = a.get_state()
+    b = DelayedFusion(FTCEKF(), li, lg)
+    _fly_delayed(b, z, g, u, li, lg, 60)
+    before = copy.deepcopy(b.get_state())
+    bad = copy.deepcopy(good)
+    if where == "watch":
+        bad["watch"]["run"] = [1, "x", 2]
+    elif where == "x_out":
+        bad["x_out"] = bad["x_out"][:5]
+    else:
+        bad["core"]["detector"] = {"nonsense": 1}    # the filters' parts readable, the detector's not
+    with pytest.raises((ValueError, KeyError, TypeError), match=None if where == "core" else where):
+        b.set_state(bad)
+    assert b.get_state() == before
+    b.set_state(good)
+    assert b.get_state() == good

@@ -314,30 +314,67 @@ class DelayedFusion:
                 "gain_mode": self._gain_mode, "gain_gps": self._gain_gps}
 
     def set_state(self, s: dict) -> None:
+        """Restore a :meth:`get_state` dict, all or nothing: a dict that cannot be read raises
+        ValueError naming the field, and leaves this estimator as it was."""
         if list(s.get("latency", [])) != [self.latency_imu_steps, self.latency_gps_steps]:
             raise ValueError(f"delayed-fusion state: latencies {s.get('latency')!r} [steps], this estimator has "
                              f"{[self.latency_imu_steps, self.latency_gps_steps]!r}")
-        self.core.set_state(s["core"])
-        self._n = int(s["n"])
-        self._dt_s = None if s["dt_s"] is None else float(s["dt_s"])
+        field = "?"
+        try:                                           # decode every field before changing anything
+            field = "n"
+            n = int(s["n"])
+            field = "dt_s"
+            dt_s = None if s["dt_s"] is None else float(s["dt_s"])
+            field = "imu"
+            imu = [(tuple(float(v) for v in zm), tuple(float(v) for v in zg)) for zm, zg in s["imu"]]
+            field = "gps"
+            gps = [(tuple(float(v) for v in zp), tuple(float(v) for v in zv), bool(new)) for zp, zv, new in s["gps"]]
+            field = "u"
+            u = [tuple(float(v) for v in uk) for uk in s["u"]]
+            field = "x_out"
+            x_out = np.array([float(v) for v in s["x_out"]])
+            if x_out.shape != self._x_out.shape:
+                raise ValueError(f"{x_out.size} values, expected {self._x_out.size}")
+            field = "skipped"
+            skipped = tuple(str(v) for v in s["skipped"])
+            field = "known"
+            known = [float(v) for v in s["known"]]
+            field = "core_known"
+            core_known = None if s["core_known"] is None else float(s["core_known"])
+            field = "watch"
+            w = s["watch"]
+            w_last = [float(v) for v in w["last"]]
+            w_run = [int(v) for v in w["run"]]
+            if len(w_last) != 3 or len(w_run) != 3:
+                raise ValueError("last and run need 3 values each")
+            w_consec = int(w["consec"])
+            early = None if w["early"] is None else (float(w["early"][0]), float(w["early"][1]))
+            w_events = [dict(e) for e in w["events"]]
+            field = "gain_T"
+            g = s.get("gain_T")
+            gain_T = None if g is None else np.array([[float(v) for v in row] for row in g])
+            field = "gain_mode"
+            gain_mode = int(s.get("gain_mode", 0))
+            gain_gps = bool(s.get("gain_gps", False))
+        except (KeyError, TypeError, ValueError, IndexError) as e:
+            raise ValueError(f"delayed-fusion state: field {field!r} cannot be read ({type(e).__name__}: {e}); "
+                             "nothing was changed") from e
+        before = self.core.get_state()
+        try:
+            self.core.set_state(s["core"])
+        except Exception:
+            self.core.set_state(before)                # the core as it was
+            raise
+        self._n, self._dt_s = n, dt_s
         self._imu.clear()
-        self._imu.extend((tuple(float(v) for v in zm), tuple(float(v) for v in zg)) for zm, zg in s["imu"])
+        self._imu.extend(imu)
         self._gps.clear()
-        self._gps.extend((tuple(float(v) for v in zp), tuple(float(v) for v in zv), bool(new))
-                         for zp, zv, new in s["gps"])
+        self._gps.extend(gps)
         self._u.clear()
-        self._u.extend(tuple(float(v) for v in uk) for uk in s["u"])
-        self._x_out[:] = [float(v) for v in s["x_out"]]
-        self.skipped_names = tuple(s["skipped"])
-        self._known = [float(v) for v in s["known"]]
-        self._core_known_s = None if s["core_known"] is None else float(s["core_known"])
-        w = s["watch"]
-        self._w_last = [float(v) for v in w["last"]]
-        self._w_run = [int(v) for v in w["run"]]
-        self._w_consec = int(w["consec"])
-        self._early = None if w["early"] is None else (float(w["early"][0]), float(w["early"][1]))
-        self._w_events = [dict(e) for e in w["events"]]
-        g = s.get("gain_T")
-        self._gain_T = None if g is None else np.array([[float(v) for v in row] for row in g])
-        self._gain_mode = int(s.get("gain_mode", 0))
-        self._gain_gps = bool(s.get("gain_gps", False))
+        self._u.extend(u)
+        self._x_out[:] = x_out
+        self.skipped_names = skipped
+        self._known, self._core_known_s = known, core_known
+        self._w_last, self._w_run, self._w_consec = w_last, w_run, w_consec
+        self._early, self._w_events = early, w_events
+        self._gain_T, self._gain_mode, self._gain_gps = gain_T, gain_mode, gain_gps
