@@ -254,3 +254,29 @@ def test_nonfinite_command_discards():
     assert not s.do_step(0.0, TS)
     assert any("u:" in m.msg for m in s.log_queue)
     assert s.psi_hat == X0_PAPER[2]       # outputs unchanged
+
+
+@pytest.mark.parametrize("latency", [0, 4])
+def test_a_state_that_cannot_be_read_is_refused_and_changes_nothing(latency):
+    """fmi2SetFMUstate with a damaged state: a SlaveError naming what failed, and the slave keeps
+    the state it had (no half-restored filters), with and without the delayed-fusion wrapper."""
+    import copy
+    z, g, u, _ = flight_inputs(1.0)
+    a = make_slave(latency_gps_steps=latency)
+    b = make_slave(latency_gps_steps=latency)
+    for k in range(1, 60):
+        set_inputs(a, z[k], g[k], u[k])
+        assert a.do_step((k - 1) * TS, TS)
+        if k < 20:
+            set_inputs(b, z[k], g[k], u[k])
+            assert b.do_step((k - 1) * TS, TS)
+    good = a.get_internal_state()
+    bad = copy.deepcopy(good)
+    core = bad["core"]["core"] if latency else bad["core"]
+    core["detector"] = {"nonsense": 1}           # the filters' parts readable, the detector's not
+    before = copy.deepcopy(b.get_internal_state())
+    with pytest.raises(SlaveError, match="FMU state: .*keeps its state"):
+        b.set_internal_state(bad)
+    assert b.get_internal_state() == before
+    b.set_internal_state(good)
+    assert b.get_internal_state() == good

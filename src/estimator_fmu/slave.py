@@ -571,10 +571,16 @@ class FTCEKF(ProjectSlave):
                 "t_origin_s": self._t_origin_s}
 
     def set_internal_state(self, state: dict) -> None:
+        # all or nothing: a state that cannot be read leaves the estimator as it was
+        before = self.core.get_state()
         try:
+            logged = {str(v) for v in state["logged"]}
+            t_origin_s = state["t_origin_s"]
+            t_origin_s = None if t_origin_s is None else float(t_origin_s)
             self.core.set_state(state["core"])
-        except (ValueError, KeyError) as exc:
-            raise SlaveError(f"FMU state: {exc}") from exc
-        self._logged = set(state["logged"])
-        self._t_origin_s = state["t_origin_s"]
+        except (ValueError, KeyError, TypeError, IndexError) as exc:
+            self.core.set_state(before)
+            raise SlaveError(f"FMU state: {type(exc).__name__}: {exc}; the estimator keeps its state") from exc
+        self._logged = logged
+        self._t_origin_s = t_origin_s
         self._publish()
