@@ -122,6 +122,7 @@ class DelayedFusion:
         self._w_events: list[dict] = []          # the watch's declarations (kept across its resets)
         # the output corrector: on only where readings arrive ahead of the horizon
         self.output_correction = bool(output_correction) and d > self.latency_imu_steps
+        self._fix_bufs: dict = {}                # the corrector's work arrays, per filter (id)
         self._gain_T: np.ndarray | None = None   # K^T of the active filter's last update without GPS
         self._gain_mode = 0                      # the active_mode it came from
         self._gain_gps = False                   # and whether that update fused a GPS reading
@@ -174,7 +175,7 @@ class DelayedFusion:
                 # the last gain without a GPS reading; one with a GPS reading only until there is one
                 # (a GPS every period leaves none without)
                 if kt is not None and (not new or self._gain_gps or mode != self._gain_mode or self._gain_T is None):
-                    self._gain_T = kt.copy()
+                    self._gain_T = kt.copy()         # C order (dposv gives Fortran): the layout decides BLAS's rounding
                     self._gain_mode = mode
                     self._gain_gps = bool(new)
             ev = core.events
@@ -213,8 +214,13 @@ class DelayedFusion:
         kt = self._gain_T
         if kt.shape != (f.z.size, f.x.size):
             return None                               # a gain of another layout (the filters differ)
-        stack, x_aug = f.stack, f.x.copy()
-        z, mask, hx, H = np.empty(f.z.size), np.empty(f.z.size), np.empty(f.z.size), np.empty(f.H.shape)
+        bufs = self._fix_bufs.get(id(f))
+        if bufs is None:                              # once per filter, not per step
+            bufs = self._fix_bufs[id(f)] = (np.empty(f.x.size), np.empty(f.z.size), np.empty(f.z.size),
+                                            np.empty(f.z.size), np.empty(f.H.shape))
+        x_aug, z, mask, hx, H = bufs
+        stack = f.stack
+        x_aug[:] = f.x                                # the augmented states at the horizon's values
         zs, vs = self._zs, self._vs
         imu, li, d = self._imu, self.latency_imu_steps, self.delay_steps
         no_mag = "mag" in core.excluded
@@ -359,12 +365,7 @@ class DelayedFusion:
         except (KeyError, TypeError, ValueError, IndexError) as e:
             raise ValueError(f"delayed-fusion state: field {field!r} cannot be read ({type(e).__name__}: {e}); "
                              "nothing was changed") from e
-        before = self.core.get_state()
-        try:
-            self.core.set_state(s["core"])
-        except Exception:
-            self.core.set_state(before)                # the core as it was
-            raise
+        self.core.set_state(s["core"])                 # all or nothing itself (FTCEKF.set_state)
         self._n, self._dt_s = n, dt_s
         self._imu.clear()
         self._imu.extend(imu)

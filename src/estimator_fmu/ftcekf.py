@@ -936,13 +936,24 @@ class FTCEKF:
             self._ring_n = 0
 
     def set_state(self, state: dict) -> None:
-        """Restore :meth:`get_state`'s result on an FTCEKF built with the same configuration.
+        """Restore :meth:`get_state`'s result on an FTCEKF built with the same configuration,
+        all or nothing: on an error the estimator is left as it was.
 
         Raises
         ------
         ValueError
             If the configuration key, version or any entry does not match.
         """
+        before = self.get_state()
+        try:
+            self._set_state(state)
+        except Exception:
+            # the filters, the detector and the monitors are restored one after another: put back
+            # what a bad later part would leave half overwritten
+            self._set_state(before)
+            raise
+
+    def _set_state(self, state: dict) -> None:
         try:
             if state["version"] != STATE_VERSION or state["config"] != self._config_key():
                 raise ValueError("estimator state was saved by an FTCEKF with another configuration")

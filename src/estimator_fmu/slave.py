@@ -571,15 +571,14 @@ class FTCEKF(ProjectSlave):
                 "t_origin_s": self._t_origin_s}
 
     def set_internal_state(self, state: dict) -> None:
-        # all or nothing: a state that cannot be read leaves the estimator as it was
-        before = self.core.get_state()
+        # all or nothing: the slave's own fields are read first, and the core's set_state leaves
+        # the core as it was when it fails
         try:
             logged = {str(v) for v in state["logged"]}
             t_origin_s = state["t_origin_s"]
             t_origin_s = None if t_origin_s is None else float(t_origin_s)
             self.core.set_state(state["core"])
         except (ValueError, KeyError, TypeError, IndexError) as exc:
-            self.core.set_state(before)
             raise SlaveError(f"FMU state: {type(exc).__name__}: {exc}; the estimator keeps its state") from exc
         self._logged = logged
         self._t_origin_s = t_origin_s
