@@ -29,7 +29,7 @@ LATE_KEYS = AF_KEYS + ("gyro_bias_states", "mag_bias_states", "disturbance_state
                        "P0_gyro_scale", "P0_wind", "Q2_cekf2", "Q2_cekf2_from_s", "torque_gain_states", "Q_torque_gain",
                        "P0_torque_gain", "torque_gain_lookback_s", "torque_gain_all_terms", "gust_states", "Q_gust",
                        "P0_gust", "gust_state_tau_s", "force_gain_states", "Q_force_gain", "P0_force_gain",
-                       "handover_state", "output_correction")
+                       "handover_state", "output_correction", "smc_motor_lag_s")
 
 
 def _old_style(d: dict) -> dict:
@@ -147,7 +147,7 @@ _RECOMMENDED_RUN = {"duration_s": 8.0, "fault_time_s": 6.0, "noise": "realistic"
                     "airframe": "recommended", "estimator_airframe": "nominal", "gyro_bias_states": True,
                     "gyro_scale_states": True, "mag_bias_states": True, "wind_states": True, "wind_x_m_s": 1.0,
                     "keep_last_attitude": True, "Q3": 1e-5, "Q4": 1e-4, "bias_learning_start_s": 4.0,
-                    "smc_attitude_k_over_sigma_1_s": 20.0, "ft_window_gps_pos": 1}
+                    "smc_attitude_k_over_sigma_1_s": 20.0, "ft_window_gps_pos": 1, "smc_motor_lag_s": -1.0}
 
 
 @pytest.mark.fmu

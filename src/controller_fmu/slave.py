@@ -36,7 +36,7 @@ def _unit(u: str):
 #: FMU variable of each core configuration field whose name differs
 _FIELD_TO_VARIABLE = {
     "SMCConfig.dt_s": "step_size_s", "SMCConfig.filter_omega_rad_s": "filter_omega",
-    "SMCConfig.max_tilt_rad": "max_tilt",
+    "SMCConfig.max_tilt_rad": "max_tilt", "SMCConfig.motor_lag_s": "motor_lag",
     "HelixReference.radius_m": "helix_radius", "HelixReference.omega_rad_s": "helix_omega",
     "HelixReference.climb_m_s": "helix_climb_rate", "HelixReference.phase_rad": "helix_phase",
     "HelixReference.psi_rad": "psi_d_rad",
@@ -129,6 +129,10 @@ class SMC(ProjectSlave):
                   description="u1 clipped to >= u1_min_factor * m * g")
         self.real("u1_max_factor", "parameter", unit="1", min=0.0, start=_DEFAULT_CONFIG.u1_max_factor,
                   description="u1 clipped to <= u1_max_factor * m * g")
+        self.real("motor_lag", "parameter", unit="s", min=0.0, start=_DEFAULT_CONFIG.motor_lag_s,
+                  description="the motors' first-order lag time constant as the controller knows it: "
+                              "0 = the paper's law; > 0 = U is the command that brings the lagged "
+                              "motors to the law's input by the end of each step")
         self.real("step_size_s", "parameter", unit="s", min=0.0, start=_DEFAULT_CONFIG.dt_s,
                   description="fixed controller step; doStep must use this communication step")
         # model parameters used by the control law (Table 4 defaults; change for mismatch studies)
@@ -167,7 +171,8 @@ class SMC(ProjectSlave):
         try:
             cfg = SMCConfig(dt_s=float(self.step_size_s), filter_omega_rad_s=float(self.filter_omega),
                             max_tilt_rad=float(self.max_tilt), min_cos_tilt=_DEFAULT_CONFIG.min_cos_tilt,
-                            u1_min_factor=float(self.u1_min_factor), u1_max_factor=float(self.u1_max_factor))
+                            u1_min_factor=float(self.u1_min_factor), u1_max_factor=float(self.u1_max_factor),
+                            motor_lag_s=float(self.motor_lag))
         except ValueError as exc:
             raise SlaveError(_message(exc)) from exc
         # the thrust bounds u1_min/max_factor * m * g divide the law: normal positive numbers

@@ -56,6 +56,7 @@ from enum import Enum
 
 import numpy as np
 
+from plant_fmu.airframe import lagged_input
 from plant_fmu.dynamics import QuadrotorModel, wrap_angle
 from plant_fmu.params import QuadrotorParams, STATE_NAMES, TABLE4
 
@@ -90,12 +91,19 @@ class SMCConfig:
     min_cos_tilt: float = 0.1          # 1, lower guard on cos(phi) cos(theta) in eq. (17)
     u1_min_factor: float = 0.05        # 1, u1 >= u1_min_factor * m g
     u1_max_factor: float = 4.0         # 1, u1 <= u1_max_factor * m g
+    # s, time constant of the motors' first-order lag as the controller knows it (0: no lag
+    # compensation, the paper's law).  > 0: the law's u is what the motors should deliver by the
+    # end of the step, and the command sent is the one that gets them there (module doc).
+    motor_lag_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "filter_omega_rad_s", "u1_min_factor", "u1_max_factor"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"SMCConfig.{name} must be a finite number > 0, got {v!r}")
+        v = self.motor_lag_s
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0.0):
+            raise ValueError(f"SMCConfig.motor_lag_s must be a finite number >= 0 s, got {v!r}")
         if not (isinstance(self.max_tilt_rad, (int, float)) and 0.0 < self.max_tilt_rad < HALF_PI):
             raise ValueError(f"SMCConfig.max_tilt_rad must be in (0, pi/2) rad, got {self.max_tilt_rad!r}")
         if not (isinstance(self.min_cos_tilt, (int, float)) and 0.0 < self.min_cos_tilt <= 1.0):
@@ -177,6 +185,9 @@ class SMCController:
         w = config.filter_omega_rad_s
         self._w2, self._2w = w * w, 2.0 * w
         self._fd = critically_damped_zoh(w, config.dt_s)
+        self._lag_s = float(config.motor_lag_s)
+        # end-of-step weight of the motors' start value under a held command: exp(-dt / tau)
+        self._lag_a = math.exp(-config.dt_s / self._lag_s) if self._lag_s > 0.0 else 0.0
         self.reset()
 
     # ----------------------------------------------------------------- state
@@ -201,16 +212,23 @@ class SMCController:
         self.pos_d_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.u_virtual: tuple[float, float] = (0.0, 0.0)  # (u_vx, u_vy) after the tilt limit [1]
         self.command: tuple[float, ...] = (0.0,) * 6     # (phi_c, phi_c_dot, phi_c_ddot, theta_c, ..)
+        # with motor_lag_s > 0: the input the motors deliver now, by the controller's lag model
+        # [N, N, N, N.m] (None before the first command: the motors start at it, as the plant's),
+        # and the law's input, which the command makes them reach by the end of the step
+        self.u_applied: tuple[float, float, float, float] | None = None
+        self.u_law: tuple[float, float, float, float] = self.last_u
 
     _STATE_KEYS = ("n_steps", "n_held", "t_prev_s", "filter_started", "phi_c", "phi_c_dot",
                    "theta_c", "theta_c_dot", "phi_d_in", "theta_d_in", "last_u", "last_reason",
                    "last_detail", "surfaces", "phi_d_rad", "theta_d_rad", "psi_d_rad", "pos_d_m",
                    "u_virtual", "command")
+    #: state keys added later: a state without them restores them as after reset()
+    _OPTIONAL_KEYS = ("u_applied", "u_law")
 
     def get_state(self) -> dict:
         """Complete internal state as a JSON-serialisable dict (floats, ints, lists, str)."""
         d = {}
-        for k in self._STATE_KEYS:
+        for k in self._STATE_KEYS + self._OPTIONAL_KEYS:
             v = getattr(self, k)
             if isinstance(v, tuple):
                 v = list(v)
@@ -224,6 +242,10 @@ class SMCController:
         missing = [k for k in self._STATE_KEYS if k not in state]
         if missing:
             raise ValueError(f"controller state is missing {missing}")
+        opt = {k: state.get(k) for k in self._OPTIONAL_KEYS}
+        for k, v in opt.items():
+            if v is not None and len(v) != 4:
+                raise ValueError(f"controller state {k} must have 4 elements, got {len(v)}")
         for k in self._STATE_KEYS:
             v = state[k]
             if k in ("n_steps", "n_held"):
@@ -241,6 +263,9 @@ class SMCController:
             setattr(self, k, v)
         if len(self.last_u) != 4:
             raise ValueError(f"controller state last_u must have 4 elements, got {len(self.last_u)}")
+        ua, ul = opt["u_applied"], opt["u_law"]
+        self.u_applied = None if ua is None else tuple(float(e) for e in ua)
+        self.u_law = self.last_u if ul is None else tuple(float(e) for e in ul)
 
     # ------------------------------------------------------------------ step
     def step(self, x: np.ndarray, t_s: float) -> tuple[np.ndarray, HoldReason]:
@@ -358,7 +383,9 @@ class SMCController:
         thcdd = w2 * (theta_d - thc) - tw * thcd
 
         # ---- attitude, Omega_bar from the previous command
-        ob = self.model.omega_bar(*self.last_u)
+        # (with the lag model, the rotors turn at the applied input's speeds, not the command's)
+        ua = self.u_applied
+        ob = self.model.omega_bar(*(self.last_u if ua is None else ua))
         ib1, ib2, ib3 = self._inv_b
         # roll, eq. (11): s_phi = (phi_c_dot - phi_dot) + lambda_phi (phi_c - phi)
         ed = phcd - p
@@ -406,6 +433,9 @@ class SMCController:
         self.phi_d_in, self.theta_d_in = phi_d, theta_d
 
         u = (u1, u2, u3, u4)
+        self.u_law = u
+        if self._lag_s > 0.0:
+            u = self._through_lag(u)
         self.last_u = u
         self.last_reason = HoldReason.NONE
         self.last_detail = ""
@@ -416,8 +446,30 @@ class SMCController:
         self.command = (phc, phcd, phcdd, thc, thcd, thcdd)
         return u, HoldReason.NONE
 
+    def _through_lag(self, u_law: tuple) -> tuple:
+        """The command that brings the motors (first-order lag ``motor_lag_s``, exact under the
+        held command, as the plant's :func:`plant_fmu.airframe.lagged_input`) from their applied
+        input to ``u_law`` by the end of the step: u_cmd = (u_law - a u_applied) / (1 - a),
+        a = exp(-dt / tau); the thrust command kept within the u1 bounds.  Updates
+        :attr:`u_applied` to the motors' input at the end of the step."""
+        ua = self.u_applied
+        if ua is None:                       # the motors start at the first command
+            cmd = u_law
+        else:
+            a = self._lag_a
+            b = 1.0 / (1.0 - a)
+            cmd = tuple((ul - a * u0) * b for ul, u0 in zip(u_law, ua))
+            u1 = cmd[0]
+            if u1 < self._u1_min or u1 > self._u1_max:
+                cmd = (self._u1_min if u1 < self._u1_min else self._u1_max,) + cmd[1:]
+        self.u_applied = lagged_input(cmd, cmd if ua is None else ua, self._dt, self._lag_s)
+        return cmd
+
     def _hold(self, reason: HoldReason, detail: str):
         """Hold the last valid command; the command filter keeps running on its last input."""
+        if self._lag_s > 0.0:                # the motors keep following the held command
+            ua = self.u_applied
+            self.u_applied = lagged_input(self.last_u, self.last_u if ua is None else ua, self._dt, self._lag_s)
         self.n_held += 1
         self.last_reason = reason
         self.last_detail = detail

@@ -18,6 +18,7 @@ from typing import Any, Optional
 import numpy as np
 
 from controller_fmu.gains import TABLE2, SMCGains
+from controller_fmu.smc import SMCConfig
 from controller_fmu.reference import HelixReference, HoverReference, RefSample, TABLE3_HELIX
 from estimator_fmu.config import (AUGMENTED_P0, AUGMENTED_Q, DETECTOR_MODES, GYRO_MODELS, PAPER_W_SOURCES, Q_PRESETS, R_NAMES, R_PRESETS,
                                   SCENARIOS, DetectorConfig, FaultToleranceConfig, FilterTuning, SensorTestConfig,
@@ -281,6 +282,10 @@ class RunParams:
     #: roll, pitch and yaw loops, 50 = Table 2's defaults.  A 20 ms motor lag puts 50 1/s at the
     #: motors' own bandwidth (a limit cycle in roll when flown on the estimate); 20 keeps below it
     smc_attitude_k_over_sigma_1_s: float = 50.0
+    #: the motors' lag time constant as the SMC knows it [s] (SMCConfig.motor_lag_s): 0 = the
+    #: paper's law; > 0: the controller commands what brings the lagged motors to its law's
+    #: input by the end of each step; -1 = the true airframe's tau_motor_s (its preset's value)
+    smc_motor_lag_s: float = 0.0
 
     # ------------------------------------------------------------ derived
     @property
@@ -440,6 +445,14 @@ class RunParams:
             return TABLE2
         return replace(TABLE2, sigma_phi=TABLE2.k_phi / v, sigma_theta=TABLE2.k_theta / v, sigma_psi=TABLE2.k_psi / v)
 
+    def smc_config(self) -> SMCConfig:
+        """The controller's step and guards: SMCConfig's defaults at this run's step, with
+        ``smc_motor_lag_s`` (-1: the true airframe's motor lag)."""
+        lag = self.smc_motor_lag_s
+        if lag == -1.0:
+            lag = self.airframe_config().tau_motor_s
+        return SMCConfig(dt_s=self.step_size_s, motor_lag_s=float(lag))
+
     def process_airframe_values(self) -> dict:
         """FilterTuning.process_* of ``estimator_airframe`` ({} for "off"): the nominal
         vehicle's rotor drag, inflow, rotor radius and motor lag (no drag_factor)."""
@@ -461,6 +474,7 @@ class RunParams:
             fault_tolerance=self.fault_tolerance_config(),
             estimator_mode=self.estimator_mode, feedback=self.feedback, latency_gps_steps=self.latency_gps_steps,
             output_correction=self.output_correction, airframe=self.airframe_config(), gains=self.smc_gains(),
+            smc=self.smc_config(),
             wind=WindConfig((float(self.wind_x_m_s), float(self.wind_y_m_s), float(self.wind_z_m_s)),
                             float(self.gust_sigma_m_s), float(self.gust_tau_s)))
 
@@ -489,6 +503,9 @@ class RunParams:
         g = self.smc_gains()
         if g is not TABLE2:
             smc.update(sigma_phi=g.sigma_phi, sigma_theta=g.sigma_theta, sigma_psi=g.sigma_psi)
+        lag = self.smc_config().motor_lag_s
+        if lag > 0.0:
+            smc.update(motor_lag=lag)
         if self.trajectory == "helix":
             smc.update(helix_radius=float(self.helix_radius_m), helix_omega=float(self.helix_omega_rad_s),
                        helix_climb_rate=float(self.helix_climb_m_s), helix_phase=float(self.helix_phase_rad))
@@ -598,6 +615,9 @@ def check_value(name: str, value: Any, where: str) -> Any:
             raise SpecError(f"{where}: {name} = {value!r}, must be in [0, 0.5)")
         if name == "nis_calibration_s" and not (value >= 0.0 or value == -1.0):
             raise SpecError(f"{where}: {name} = {value!r}, must be >= 0 s, or -1 (the profile's default)")
+        if name == "smc_motor_lag_s" and not (value >= 0.0 or value == -1.0):
+            raise SpecError(f"{where}: {name} = {value!r}, must be >= 0 s (0 = the paper's law), "
+                            "or -1 (the true airframe's tau_motor_s)")
         if name in AIRFRAME_OVERRIDES and not (value >= 0.0 or value == -1.0):
             raise SpecError(f"{where}: {name} = {value!r}, must be >= 0 (0 = that effect off), "
                             "or -1 (the airframe preset's value)")
@@ -632,7 +652,7 @@ _HASH_OMIT_AT_DEFAULT = (("airframe",) + AIRFRAME_OVERRIDES
                          + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states",
                             "gyro_scale_states", "torque_gain_states", "gust_states", "torque_gain_all_terms",
                             "force_gain_states", "keep_last_attitude", "handover_state", "output_correction", "estimator_airframe",
-                            "smc_attitude_k_over_sigma_1_s",
+                            "smc_attitude_k_over_sigma_1_s", "smc_motor_lag_s",
                             "ft_window_gps_pos")
                          + _AUG_OPTIONAL)
 
