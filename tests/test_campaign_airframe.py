@@ -183,6 +183,23 @@ def test_smc_attitude_boundary_layers_key():
         check_value("smc_attitude_k_over_sigma_1_s", 0.0, "spec [fixed]")
 
 
+def test_smc_motor_lag_key():
+    """smc_motor_lag_s gives the SMC the motors' lag on both paths: -1 = the true airframe's,
+    0 = the paper's law (and the hash of older runs); a negative value is refused by name."""
+    from cosim.studies.campaign.params import check_value
+    assert make_params({}).smc_config().motor_lag_s == 0.0
+    assert "motor_lag" not in make_params({}).scenario().parameters["SMC"]
+    p = make_params({"airframe": "recommended", "smc_motor_lag_s": -1.0})
+    assert p.smc_config().motor_lag_s == RECOMMENDED["tau_motor_s"]
+    assert p.loop_config().smc.motor_lag_s == RECOMMENDED["tau_motor_s"]
+    assert p.scenario().parameters["SMC"]["motor_lag"] == RECOMMENDED["tau_motor_s"]
+    assert make_params({"smc_motor_lag_s": 0.015}).smc_config().motor_lag_s == 0.015
+    assert make_params({"smc_motor_lag_s": -1.0}).smc_config().motor_lag_s == 0.0   # airframe off: no lag
+    assert params_hash(make_params({})) == params_hash(make_params({"smc_motor_lag_s": 0.0}))
+    with pytest.raises(SpecError, match="smc_motor_lag_s = -0.5, must be >= 0 s"):
+        check_value("smc_motor_lag_s", -0.5, "spec [fixed]")
+
+
 def test_gps_position_window_key():
     """ft_window_gps_pos sets the GPS position test's window alone, on both paths (0 = ft_window),
     and is left out of the hash of older runs at 0."""

@@ -424,3 +424,106 @@ def test_controller_step_is_fast():
         c.step_tuple(x, i * DT)
     per_step_us = (time.perf_counter() - t0) / 2000 * 1e6
     assert per_step_us < 200.0
+
+
+# ------------------------------------------------------------------ motor-lag compensation
+def _fly_lagged(ctrl: SMCController, t_end_s: float, tau_s: float, x0=None):
+    """Closed loop on the true state of a plant whose motors lag by ``tau_s`` (plant_fmu.airframe)."""
+    from plant_fmu.airframe import NO_AIRFRAME
+    from dataclasses import replace
+    plant = PlantCore(TABLE4, x0, airframe=replace(NO_AIRFRAME, tau_motor_s=tau_s))
+    n = int(round(t_end_s / DT))
+    xs = np.empty((n + 1, 12))
+    xs[0] = plant.state
+    applied = []
+    for i in range(n):
+        u, reason = ctrl.step_tuple(plant.state, i * DT)
+        assert reason is HoldReason.NONE
+        assert plant.step(u, DT) is EndReason.NONE
+        xs[i + 1] = plant.state
+        applied.append(plant.u_applied)
+    return xs, applied
+
+
+def test_motor_lag_zero_is_the_paper_law():
+    """motor_lag_s = 0 (the default) is the paper's law: same commands, no lag model kept."""
+    x0 = [0.05, -0.03, 0.02, 0, 0, 0, 0.1, -0.1, 0.05, 0, 0, 0]
+    a, b = SMCController(), SMCController(config=SMCConfig(motor_lag_s=0.0))
+    plant = PlantCore(TABLE4, x0)
+    for i in range(200):
+        ua, _ = a.step_tuple(plant.state, i * DT)
+        ub, _ = b.step_tuple(plant.state, i * DT)
+        assert ua == ub and ua == a.u_law
+        plant.step(ua, DT)
+    assert a.u_applied is None and b.u_applied is None
+
+
+def test_lag_aware_command_brings_the_motors_to_the_law_input():
+    """With the lag known, the plant's lagged motors deliver the law's input at the end of
+    every step (after the first, where the motors start at the command)."""
+    tau = 0.02
+    ctrl = SMCController(config=SMCConfig(motor_lag_s=tau))
+    x0 = [0.05, -0.03, 0.02, 0, 0, 0, 0.1, -0.1, 0.05, 0, 0, 0]
+    from plant_fmu.airframe import NO_AIRFRAME
+    from dataclasses import replace
+    plant = PlantCore(TABLE4, x0, airframe=replace(NO_AIRFRAME, tau_motor_s=tau))
+    for i in range(300):
+        u, _ = ctrl.step_tuple(plant.state, i * DT)
+        plant.step(u, DT)
+        np.testing.assert_allclose(plant.u_applied, ctrl.u_law, rtol=1e-12, atol=1e-12)
+        assert ctrl.u_applied == plant.u_applied          # the controller's lag model is the plant's
+    # the command leads the law's input where the law moves (it is not the law's input)
+    assert ctrl.last_u != ctrl.u_law
+
+
+def test_lag_aware_controller_removes_the_lag_limit_cycle():
+    """A 20 ms motor lag puts the Table 2 roll loop into a limit cycle on the helix even on the
+    true state (docs/airframe.md); the controller that knows the lag flies it at the rates of the
+    lag-free plant (measured: 74 -> 14.5 deg/s rms roll rate on a campaign helix)."""
+    tau = 0.02
+    xs_plain, _ = _fly_lagged(SMCController(), 20.0, tau)
+    xs_aware, _ = _fly_lagged(SMCController(config=SMCConfig(motor_lag_s=tau)), 20.0, tau)
+    xs_free, _ = _fly_lagged(SMCController(), 20.0, 0.0)
+    rms = lambda xs: float(np.degrees(np.std(xs[1000:, 3])))  # noqa: E731  roll rate, [10, 20] s
+    assert rms(xs_plain) > 3.0 * rms(xs_aware)
+    assert rms(xs_aware) < 1.5 * rms(xs_free) + 1.0
+    ref = np.array([TABLE3_HELIX.evaluate(i * DT)[0] for i in range(1000, 2001)])
+    assert math.sqrt(np.mean(np.sum((xs_aware[1000:, 6:9] - ref) ** 2, axis=1))) < 0.02
+
+
+def test_lag_aware_state_roundtrip_and_hold():
+    """The lag model is part of the controller's state (a restored controller continues bit for
+    bit); a state written before it existed restores as after reset(); a held command keeps the
+    lag model following it."""
+    tau = 0.02
+    cfg = SMCConfig(motor_lag_s=tau)
+    c = SMCController(config=cfg)
+    plant = PlantCore()
+    for i in range(150):
+        u, _ = c.step_tuple(plant.state, i * DT)
+        plant.step(u, DT)
+    snap = json.loads(json.dumps(c.get_state()))
+    assert len(snap["u_applied"]) == 4
+    fresh = SMCController(config=cfg)
+    fresh.set_state(snap)
+    s = plant.state
+    assert c.step_tuple(s, 150 * DT) == fresh.step_tuple(s, 150 * DT)
+    assert c.get_state() == fresh.get_state()
+    old = {k: v for k, v in snap.items() if k not in ("u_applied", "u_law")}
+    fresh.set_state(old)
+    assert fresh.u_applied is None and fresh.u_law == fresh.last_u
+    with pytest.raises(ValueError, match="u_applied must have 4"):
+        fresh.set_state({**snap, "u_applied": [1.0, 2.0]})
+    # hold: a non-finite estimate holds the command; the motors' model moves towards it
+    c.set_state(snap)
+    before = c.u_applied
+    u_held, reason = c.step_tuple([float("nan")] * 12, 150 * DT)
+    assert reason is HoldReason.NON_FINITE_ESTIMATE
+    from plant_fmu.airframe import lagged_input
+    assert c.u_applied == lagged_input(u_held, before, DT, tau)
+
+
+@pytest.mark.parametrize("bad", [-0.01, float("nan"), float("inf"), True])
+def test_motor_lag_validation(bad):
+    with pytest.raises(ValueError, match="SMCConfig.motor_lag_s"):
+        SMCConfig(motor_lag_s=bad)

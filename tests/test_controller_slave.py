@@ -112,6 +112,7 @@ def test_hover_trajectory_parameters():
     ("m", 0.0, "m = 0.0: must be > 0"),
     ("filter_omega", 0.0, "filter_omega"),
     ("max_tilt", 2.0, "max_tilt"),
+    ("motor_lag", -0.01, "motor_lag = -0.01: must be a finite number >= 0 s"),
 ])
 def test_bad_parameters_raise_slave_error(name, value, match):
     s = _make(**{name: value})

@@ -34,6 +34,18 @@ Guards (all stated, all parameters of :class:`SMCConfig`):
  * a non-finite state estimate, or a non-finite computed command, holds the last
    valid command and reports the reason (:class:`HoldReason`).
 
+Motor lag (``SMCConfig.motor_lag_s`` = tau > 0, off by default; docs/airframe.md): the law
+above assumes its input acts at once, but motors with a first-order lag (the plant's
+``tau_motor_s``) deliver u_a(t) = u_cmd + (u_a0 - u_cmd) exp(-t / tau) under a held command.
+The controller keeps the same lag model (plant_fmu.airframe.lagged_input, one implementation)
+and sends the command that brings the applied input to the law's u by the end of the step,
+
+    u_cmd = (u - a u_a0) / (1 - a),   a = exp(-dt_s / tau)
+
+(gain 1 / (1 - a) = 2.5 on a change at tau = 20 ms, dt_s = 10 ms; the thrust command is kept
+within the u1 bounds).  Omega_bar is then taken at the applied input.  Without it the Table 2
+roll loop (lambda_phi = 89 1/s) sits at the motors' bandwidth and falls into a limit cycle.
+
 Command filter (desired roll / pitch derivatives, PAPER-NOTES "compute them
 consistently, not by raw differencing"): phi_d and theta_d from (6) drive the
 critically damped second-order filter
