@@ -265,15 +265,46 @@ def effective_stuck_count(cfg) -> int:
     return 0 if n == 0 else max(cfg.stuck_count, n)
 
 
+#: Fewest complete blocks of ``block`` samples from which NisCalibration measures the window
+#: sums' spread (fewer: the AR(1) model alone; 40 blocks estimate a variance to about 23 %).
+MIN_SPREAD_BLOCKS = 20
+
+
+def ar1_correlation_for_factor(c: int, h: float, r_min: float = 0.0) -> float:
+    """The lag-1 correlation r in [r_min, r_max] whose :func:`ar1_sum_factor` over ``c``
+    samples is ``h`` (r_max: :data:`MAX_CORRELATION_FACTOR`'s bound; r_min if h is at most
+    its factor, r_max if h is beyond r_max's).  Bisection: the factor rises with r."""
+    lo, hi = max(0.0, r_min), _R_MAX
+    if c <= 1 or h <= ar1_sum_factor(c, lo):
+        return lo
+    if h >= ar1_sum_factor(c, hi):
+        return hi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if ar1_sum_factor(c, mid) < h:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
 class NisCalibration:
     """Running moments of the NIS over [start_s, start_s + length_s) (module docstring).
 
     :meth:`add` takes each finite NIS sample; once a sample at or after the end
-    arrives, :attr:`done` is set and :meth:`scale` gives (a, k1)."""
+    arrives, :attr:`done` is set and :meth:`scale` gives (a, k1, r).
 
-    def __init__(self, start_s: float, length_s: float) -> None:
+    ``block`` > 0 (the test's window, ``calibration_spread``): the sums of successive
+    blocks of that many samples are measured too, and when their variance is larger than
+    the AR(1) model's (c v h_c), r is raised until h_c matches it (:meth:`scale`).  The
+    lag-1 correlation sees one step; an innovation whose error comes in bursts of seconds
+    (a model mismatch that the manoeuvre drives, a gust) has window sums far more spread
+    than that predicts: 8 times on a mismatched helix (docs/fault-tolerance.md)."""
+
+    def __init__(self, start_s: float, length_s: float, block: int = 0) -> None:
         self.start_s = float(start_s)
         self.end_s = float(start_s) + float(length_s)
+        self.block = int(block)
         self.reset()
 
     def reset(self) -> None:
@@ -281,6 +312,10 @@ class NisCalibration:
         self.s1 = self.s2 = self.s12 = 0.0
         self.first = self.last = _NAN
         self.done = False
+        # blocks of ``block`` samples: the running block sum and its count, and the number,
+        # sum and sum of squares of the complete block sums
+        self.b_sum, self.b_n = 0.0, 0
+        self.nb, self.bs1, self.bs2 = 0, 0.0, 0.0
 
     def add(self, t_s: float, nis: float) -> bool:
         """Take one sample; True exactly once: when the interval has just ended."""
@@ -298,7 +333,29 @@ class NisCalibration:
             self.s1 += nis
             self.s2 += nis * nis
             self.last = nis
+            if self.block:
+                self.b_sum += nis
+                self.b_n += 1
+                if self.b_n == self.block:
+                    self.nb += 1
+                    self.bs1 += self.b_sum
+                    self.bs2 += self.b_sum * self.b_sum
+                    self.b_sum, self.b_n = 0.0, 0
         return False
+
+    def block_factor(self) -> float:
+        """Measured h = Var(block sum) / (block Var(one sample)) over the complete blocks
+        (unbiased block variance); NaN without ``block`` or with fewer than
+        :data:`MIN_SPREAD_BLOCKS` blocks or no sample variance."""
+        nb = self.nb
+        if not self.block or nb < MIN_SPREAD_BLOCKS:
+            return _NAN
+        m, v, _ = self.moments()
+        if v <= 0.0:
+            return _NAN
+        bm = self.bs1 / nb
+        bv = max(self.bs2 - nb * bm * bm, 0.0) / (nb - 1)
+        return bv / (self.block * v)
 
     def moments(self) -> tuple[float, float, float]:
         """(mean, variance, lag-1 autocorrelation) of the samples taken (3, 6, 0 with fewer than 3)."""
@@ -319,6 +376,9 @@ class NisCalibration:
         m, v, r = self.moments()
         m = min(max(m, 3.0 / MAX_SCALE), 3.0 * MAX_SCALE)
         r = min(max(r, 0.0), _R_MAX)
+        h = self.block_factor()
+        if h == h:                  # the window sums' measured spread, if larger than AR(1)'s
+            r = ar1_correlation_for_factor(self.block, h, r)
         k1 = 2.0 * m * m / max(v, 1e-3 * m * m)
         if k1 > MAX_DOF_PER_SAMPLE:
             k1 = MAX_DOF_PER_SAMPLE
@@ -330,11 +390,17 @@ class NisCalibration:
 
     def get_state(self) -> dict:
         enc = (lambda v: v if math.isfinite(v) else repr(v))
-        return {"n": self.n, "s1": self.s1, "s2": self.s2, "s12": self.s12, "first": enc(self.first),
-                "last": enc(self.last), "done": self.done}
+        d = {"n": self.n, "s1": self.s1, "s2": self.s2, "s12": self.s12, "first": enc(self.first),
+             "last": enc(self.last), "done": self.done}
+        if self.block:
+            d.update(b_sum=self.b_sum, b_n=self.b_n, nb=self.nb, bs1=self.bs1, bs2=self.bs2)
+        return d
 
     def set_state(self, s: dict) -> None:
-        self.n = int(s["n"])
-        self.s1, self.s2, self.s12 = float(s["s1"]), float(s["s2"]), float(s["s12"])
-        self.first, self.last = float(s["first"]), float(s["last"])
-        self.done = bool(s["done"])
+        vals = (int(s["n"]), float(s["s1"]), float(s["s2"]), float(s["s12"]), float(s["first"]),
+                float(s["last"]), bool(s["done"]))
+        blocks = ((float(s["b_sum"]), int(s["b_n"]), int(s["nb"]), float(s["bs1"]), float(s["bs2"]))
+                  if self.block else None)          # every field read before any is set
+        self.n, self.s1, self.s2, self.s12, self.first, self.last, self.done = vals
+        if blocks is not None:
+            self.b_sum, self.b_n, self.nb, self.bs1, self.bs2 = blocks

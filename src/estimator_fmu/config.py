@@ -126,6 +126,9 @@ def _check_windowed_test(cfg) -> None:
     for name in ("lsb", "noise_std", "calibration_s", "saturation"):   # None: from the sensor profile
         if getattr(cfg, name) is not None:
             object.__setattr__(cfg, name, _nonneg(name, getattr(cfg, name)))
+    if not isinstance(cfg.calibration_spread, (bool, np.bool_)):
+        raise ConfigError("calibration_spread", f"must be a bool, got {cfg.calibration_spread!r}")
+    object.__setattr__(cfg, "calibration_spread", bool(cfg.calibration_spread))
     sp = _finite("stuck_pfa", cfg.stuck_pfa)
     if not 0.0 < sp < 0.5:
         raise ConfigError("stuck_pfa", f"must be in (0, 0.5), got {sp!r}")
@@ -603,6 +606,11 @@ class DetectorConfig:
         this long after arming (estimator_fmu.calibration; the NIS tests arm at its end,
         the stuck and non-finite checks at arming); 0 = off (plain chi-square quantiles);
         None = :data:`PROFILE_CALIBRATION_S` for a sensor profile other than "paper", else 0.
+    calibration_spread : bool
+        With a calibration: also measure the spread of the sums of ``window`` successive
+        NIS samples over it, and widen the window thresholds to it when it exceeds what the
+        samples' lag-1 correlation predicts (estimator_fmu.calibration.NisCalibration).
+        False: the lag-1 (AR(1)) model alone, as before.
     rho : float
         Penalty rho of eq. (46) (paper mode), > 0.
     mu : float
@@ -628,6 +636,7 @@ class DetectorConfig:
     stuck_pfa: float = 1.0e-9
     calibration_s: float | None = None
     saturation: float | None = None
+    calibration_spread: bool = False
     arming_delay_s: float = 5.0
     rho: float = 0.011
     mu: float = 3.08125
@@ -677,10 +686,10 @@ class SensorTestConfig:
         A declared sensor is re-admitted after passing its test (run against the
         active filter, which does not use it) without a failure for this long [s];
         0 = never re-admit.
-    lsb, noise_std, stuck_pfa, calibration_s, saturation
+    lsb, noise_std, stuck_pfa, calibration_s, saturation, calibration_spread
         The real-sensor settings of the test, as in :class:`DetectorConfig` (the
         quantization-aware stuck check, the NIS calibration after arming, the clip that
-        is no stuck output).
+        is no stuck output, the calibration of the window sums' spread).
     """
 
     enabled: bool = True
@@ -695,6 +704,7 @@ class SensorTestConfig:
     stuck_pfa: float = 1.0e-9
     calibration_s: float | None = None
     saturation: float | None = None
+    calibration_spread: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, (bool, np.bool_)):

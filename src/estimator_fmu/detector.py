@@ -237,7 +237,8 @@ class GyroFaultDetector:
         self._arm_s = config.arming_delay_s
         # NIS calibration over [arming, arming + calibration_s): the NIS tests wait for its end;
         # it is kept through reset() (a re-admitted gyro is the same sensor on the same filter)
-        self.calibration = (NisCalibration(config.arming_delay_s, config.calibration_s)
+        self.calibration = (NisCalibration(config.arming_delay_s, config.calibration_s,
+                                           config.window if config.calibration_spread else 0)
                             if config.mode == "nis" and config.calibration_s else None)
         # a calibrated lower test fails only below the gyro noise's own floor too
         # (calibration.noise_floor_lower): white noise and quantization [(rad/s)^2]

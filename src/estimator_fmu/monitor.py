@@ -125,7 +125,8 @@ class SensorMonitor:
         self._sat = config.saturation or 0.0
         # NIS calibration over [arming, arming + calibration_s) (estimator_fmu.calibration): the
         # NIS tests wait for its end; kept through reset() and restart_window()
-        self.calibration = (NisCalibration(arming_delay_s, config.calibration_s)
+        self.calibration = (NisCalibration(arming_delay_s, config.calibration_s,
+                                           config.window if config.calibration_spread else 0)
                             if config.calibration_s else None)
         self._persist = config.persistence
         self._readmit = config.readmit_s

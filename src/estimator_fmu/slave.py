@@ -111,11 +111,13 @@ _SENSOR_PARAMS = (
 
 #: FMU variable of each configuration field whose name differs.
 _FIELD_TO_VARIABLE = {"mode": "detector_mode", "scenario": "mode", "lsb": "lsb_gyro_rad_s",
+                      "calibration_spread": "nis_calibration_spread",
                       "noise_std": "noise_std_gyro_rad_s", "calibration_s": "nis_calibration_s",
                       "saturation": "saturation_gyro_rad_s"}
 #: the same for the tests of mag, gps_pos, gps_vel (None: <field>_<sensor>)
 _SENSOR_FIELD_TO_VARIABLE = {"readmit_s": "readmit_{}_s", "lsb": "lsb_{}_uT", "noise_std": "noise_std_{}_uT",
-                             "calibration_s": "nis_calibration_s", "stuck_pfa": "stuck_pfa"}
+                             "calibration_s": "nis_calibration_s", "stuck_pfa": "stuck_pfa",
+                             "calibration_spread": "nis_calibration_spread"}
 _FIELD_TO_VARIABLE.update({f"X0[{i}]": f"{n}0_hat" for i, n in enumerate(STATE_NAMES)})
 
 _SENSOR_INPUTS = (
@@ -305,6 +307,10 @@ class FTCEKF(ProjectSlave):
                               "fitted to the measured NIS mean, spread and correlation); 0 = off (plain "
                               "chi-square); -1 = auto: 0 for noise_profile = paper, "
                               f"{PROFILE_CALIBRATION_S:g} s for the other profiles")
+        self.boolean("nis_calibration_spread", "parameter", start=False,
+                     description="with a NIS calibration: also fit the thresholds to the measured spread of "
+                                 "the window sums (bursts the lag-1 correlation misses); false = the lag-1 "
+                                 "model alone")
         self.real("rho", "parameter", unit="1", min=0.0, start=_DETECTOR.rho,
                   description="penalty rho of eq. 46 (paper mode), > 0")
         self.real("mu", "parameter", unit="1", min=0.0, start=_DETECTOR.mu,
@@ -449,6 +455,7 @@ class FTCEKF(ProjectSlave):
                                       lsb=_auto(self.lsb_gyro_rad_s), noise_std=_auto(self.noise_std_gyro_rad_s),
                                       stuck_pfa=float(self.stuck_pfa), calibration_s=_auto(self.nis_calibration_s),
                                       saturation=_auto(self.saturation_gyro_rad_s),
+                                      calibration_spread=bool(self.nis_calibration_spread),
                                       mu=float(self.mu), paper_w_source=self.paper_w_source)
             ft = self._fault_tolerance()
             core = FTCEKFCore(tuning, detector, self.mode, params, fault_tolerance=ft,
@@ -474,7 +481,8 @@ class FTCEKF(ProjectSlave):
         tests = {}
         for sn in ("mag", "gps_pos", "gps_vel"):
             kw = {"enabled": bool(getattr(self, f"monitor_{sn}")), "stuck_pfa": float(self.stuck_pfa),
-                  "calibration_s": _auto(self.nis_calibration_s)}
+                  "calibration_s": _auto(self.nis_calibration_s),
+                  "calibration_spread": bool(self.nis_calibration_spread)}
             if sn == "mag":
                 kw.update(lsb=_auto(self.lsb_mag_uT), noise_std=_auto(self.noise_std_mag_uT))
             for suffix, kind, _unit, _desc in _SENSOR_PARAMS:

@@ -206,6 +206,9 @@ class RunParams:
     #: [s] (-1 = the profile's default: off for "paper", 20 s otherwise; 0 = off) and the
     #: quantization-aware stuck check (the profile's LSB and noise; False = as if unquantized)
     nis_calibration_s: float = -1.0
+    #: with a calibration, fit the window thresholds to the window sums' measured spread too
+    #: (DetectorConfig / SensorTestConfig.calibration_spread; FTCEKF.fmu nis_calibration_spread)
+    nis_calibration_spread: bool = False
     quantized_stuck: bool = True
     #: GPS readings fused at their time of validity this many periods back (estimator_fmu.delay;
     #: the ``realistic`` receiver's latency is 10); 0 = fused as current readings
@@ -395,7 +398,8 @@ class RunParams:
     def _real_sensor_settings(self) -> dict:
         """lsb / calibration_s of the tests (None: the estimator fills them from the profile)."""
         return {"lsb": None if self.quantized_stuck else 0.0,
-                "calibration_s": None if self.nis_calibration_s == -1.0 else self.nis_calibration_s}
+                "calibration_s": None if self.nis_calibration_s == -1.0 else self.nis_calibration_s,
+                "calibration_spread": self.nis_calibration_spread}
 
     def detector(self) -> DetectorConfig:
         return DetectorConfig(mode=self.detector_mode, window=self.window, pfa_upper=self.pfa_upper,
@@ -529,6 +533,8 @@ class RunParams:
             est.update({f"window_{sn}": self._ft_window(sn), f"pfa_upper_{sn}": self.ft_pfa_upper,
                         f"pfa_lower_{sn}": self.ft_pfa_lower, f"stuck_count_{sn}": self.ft_stuck_count,
                         f"persistence_{sn}": self.ft_persistence})
+        if self.nis_calibration_spread:
+            est.update(nis_calibration_spread=True)
         est.update(noise_profile=self.noise, nis_calibration_s=float(self.nis_calibration_s),
                    latency_gps_steps=int(self.latency_gps_steps))
         if self.output_correction:
@@ -652,7 +658,7 @@ _HASH_OMIT_AT_DEFAULT = (("airframe",) + AIRFRAME_OVERRIDES
                          + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states",
                             "gyro_scale_states", "torque_gain_states", "gust_states", "torque_gain_all_terms",
                             "force_gain_states", "keep_last_attitude", "handover_state", "output_correction", "estimator_airframe",
-                            "smc_attitude_k_over_sigma_1_s", "smc_motor_lag_s",
+                            "smc_attitude_k_over_sigma_1_s", "smc_motor_lag_s", "nis_calibration_spread",
                             "ft_window_gps_pos")
                          + _AUG_OPTIONAL)
 
