@@ -451,3 +451,92 @@ def test_calibrated_lower_test_keeps_the_noise_floor():
     _feed_noise(det, rng, 0.0, 15.0, S, math.sqrt(2.0))
     t = _feed_noise(det, rng, 15.0, 30.0, S, 0.1)
     assert t is not None and 15.0 <= t < 16.0 and det.reason == "nis_lower"
+
+
+# ------------------------------------------------------------- the window sums' spread
+def test_ar1_correlation_for_factor_inverts_the_sum_factor():
+    from estimator_fmu.calibration import MAX_CORRELATION_FACTOR, ar1_correlation_for_factor, ar1_sum_factor
+    for c in (2, 10, 50):
+        for r in (0.0, 0.2, 0.7, 0.95):
+            h = ar1_sum_factor(c, r)
+            assert ar1_correlation_for_factor(c, h) == pytest.approx(r, abs=1e-9)
+    assert ar1_correlation_for_factor(50, 0.5, 0.3) == 0.3          # below r_min's factor: r_min
+    r_max = (MAX_CORRELATION_FACTOR - 1.0) / (MAX_CORRELATION_FACTOR + 1.0)
+    assert ar1_correlation_for_factor(50, 1e6) == pytest.approx(r_max)
+    assert ar1_correlation_for_factor(1, 5.0, 0.1) == 0.1            # one sample: nothing to fit
+
+
+def _bursty(rng, n, dwell=200, high=8.0):
+    """chi2(3) samples times a two-level factor (1 or ``high``) that switches after a geometric
+    number of samples (mean ``dwell``): an innovation whose error comes in bursts, with a small
+    lag-1 correlation but window sums far more spread than an AR(1) sequence's."""
+    x = _chi2_3(rng, n)
+    level, out = 1.0, np.empty(n)
+    for i in range(n):
+        if rng.random() < 1.0 / dwell:
+            level = high if level == 1.0 else 1.0
+        out[i] = level * x[i]
+    return out
+
+
+def test_calibration_spread_holds_the_false_alarm_rate_on_bursts():
+    """On bursty NIS the lag-1 model sets the 50-sample threshold far too low (the window sums
+    cross it again and again), the measured spread does not; on white chi2(3) samples the spread
+    leaves the thresholds within a few per cent of the lag-1 model's."""
+    rng = np.random.default_rng(21)
+    n_cal, c = 2000, 50
+    cal_x, run_x = _bursty(rng, n_cal), _bursty(rng, 200_000)
+    lag1, spread = NisCalibration(0.0, 20.0), NisCalibration(0.0, 20.0, block=c)
+    for i, v in enumerate(cal_x):
+        lag1.add(i * 0.01, float(v))
+        spread.add(i * 0.01, float(v))
+    assert spread.block_factor() > 3.0 * 1.5                  # measured h against lag-1's ~1.x
+    sums = np.convolve(run_x, np.ones(c), "valid")
+    up_lag1 = window_thresholds(c, 1e-4, 0.0, *lag1.scale())[0][-1]
+    up_spread = window_thresholds(c, 1e-4, 0.0, *spread.scale())[0][-1]
+    assert up_spread > up_lag1
+    assert np.mean(sums > up_lag1) > 2e-3                      # 20 times pfa and more (seeds 21-23: 29-80)
+    assert np.mean(sums > up_spread) < 5e-4                    # (seeds 21-23: 0)
+    # white samples: the spread changes little; without block no block state is kept
+    white = NisCalibration(0.0, 20.0, block=c)
+    plain = NisCalibration(0.0, 20.0)
+    for i, v in enumerate(_chi2_3(rng, n_cal)):
+        white.add(i * 0.01, float(v))
+        plain.add(i * 0.01, float(v))
+    u_w = window_thresholds(c, 1e-8, 0.0, *white.scale())[0][-1]
+    u_p = window_thresholds(c, 1e-8, 0.0, *plain.scale())[0][-1]
+    assert u_p <= u_w < 1.1 * u_p
+    assert "nb" not in plain.get_state() and white.get_state()["nb"] == n_cal // c
+
+
+def test_calibration_spread_state_round_trip_and_configs():
+    from estimator_fmu.config import ConfigError
+    rng = np.random.default_rng(4)
+    cfg = DetectorConfig(arming_delay_s=1.0, calibration_s=5.0, calibration_spread=True)
+    a, b = GyroFaultDetector(cfg), GyroFaultDetector(cfg)
+    assert a.calibration.block == cfg.window
+    _feed(a, rng, 0.0, 3.33, 0.2)                                   # mid-block, mid-calibration
+    b.set_state(a.get_state())
+    for det in (a, b):
+        _feed(det, np.random.default_rng(1), 3.33, 20.0, 0.2)
+    assert a.get_state() == b.get_state() and a.upper_threshold == b.upper_threshold
+    assert a.calibration.nb > 0
+    mon = SensorMonitor("mag", SensorTestConfig(window=40, calibration_s=20.0, calibration_spread=True), 5.0)
+    assert mon.calibration.block == 40
+    assert SensorMonitor("mag", SensorTestConfig(window=40, calibration_s=20.0), 5.0).calibration.block == 0
+    with pytest.raises(ConfigError, match="calibration_spread: must be a bool"):
+        SensorTestConfig(calibration_spread=1)
+
+
+def test_calibration_spread_reaches_the_tests_from_the_slave_and_a_campaign():
+    s = make_slave(noise_profile="realistic", nis_calibration_spread=True)
+    assert s.core.detector.calibration.block == s.core.detector.config.window
+    assert all(s.core.monitors[n].calibration.block == s.core.monitors[n].config.window
+               for n in ("mag", "gps_pos", "gps_vel"))
+    assert make_slave(noise_profile="realistic").core.detector.calibration.block == 0
+    from cosim.studies.campaign.params import make_params, params_hash
+    p = make_params({"noise": "realistic", "nis_calibration_spread": True})
+    assert p.detector().calibration_spread and p.fault_tolerance_config().mag.calibration_spread
+    assert p.scenario().parameters["FTCEKF"]["nis_calibration_spread"] is True
+    assert "nis_calibration_spread" not in make_params({}).scenario().parameters["FTCEKF"]
+    assert params_hash(make_params({})) == params_hash(make_params({"nis_calibration_spread": False}))
