@@ -266,3 +266,54 @@ def test_all_terms_are_a_uniform_inertia_error():
             np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
         else:
             assert np.max(np.abs(got - want)) > 1e-3
+
+
+# ------------------------------------------------------------------ CEKF2 following the gains
+def test_cekf2_tracks_cekf1s_torque_gains_before_the_gyro_fails(monkeypatch):
+    """track_torque_gain: while the gyro is healthy, CEKF2 flies CEKF1's torque gains of a
+    snapshot at least torque_gain_lookback_s old (as known: no variance), updated at every
+    snapshot; after the gyro's declaration it no longer follows them (the hand-over's gains
+    stay)."""
+    calls = []
+    orig = FTCEKF._hand_torque_gain
+
+    def hand(self, j):
+        calls.append((self.time_s, self._snk[j], self._k))
+        orig(self, j)
+    monkeypatch.setattr(FTCEKF, "_hand_torque_gain", hand)
+    res, est, p = _flight(track_torque_gain=True, inertia_factor=0.92)
+    assert res.completed and est.fault_tolerance.track_torque_gain
+    o = est.layout.offset("torque_gain")
+    k2 = est.cekf2.x[o:o + 3]
+    lookback = int(round(est.tuning.torque_gain_lookback_s / 0.01))
+    assert len(calls) > 100 and all(k - kj >= lookback for _, kj, k in calls)
+    expected = (1.0 + np.array(__import__("sensors_fmu.models", fromlist=["x"]).NOISE_PROFILES["realistic"]
+                               .gyro_scale_error)) / 0.92 - 1.0
+    np.testing.assert_allclose(k2[:2], expected[:2], atol=0.01)             # CEKF1's learned gains
+    assert np.all(est.cekf2.P[o:o + 3, :] == 0.0)
+    # off (the default): CEKF2 keeps the nominal inertia until a hand-over
+    calls.clear()
+    _, off, _ = _flight(inertia_factor=0.92)
+    assert calls == [] and np.all(off.cekf2.x[o:o + 3] == 0.0)
+    # after the gyro's declaration the gains are the hand-over's and are no longer followed
+    calls.clear()
+    res, est, p = _flight(track_torque_gain=True, fault_sensor="gyro", fault_mode="zero", fault_time_s=12.0,
+                          stop_after_fault_s=3.0, duration_s=15.0)
+    t_decl = min(e["time_s"] for e in est.events if e["sensor"] == "gyro")
+    assert all(t <= t_decl + 0.011 for t, _, _ in calls) and len(calls) > 50
+
+
+def test_track_torque_gain_reaches_the_core_from_the_slave_and_a_campaign():
+    from cosim.studies.campaign.params import make_params, params_hash
+    from estimator_fmu.config import ConfigError, FaultToleranceConfig
+    from test_estimator_slave import make_slave
+    assert make_slave(torque_gain_states=True, track_torque_gain=True).core._track_tg
+    assert not make_slave(torque_gain_states=True).core._track_tg
+    assert not make_slave(track_torque_gain=True).core._track_tg          # no gains to follow
+    p = make_params({"track_torque_gain": True, "torque_gain_states": True})
+    assert p.fault_tolerance_config().track_torque_gain
+    assert p.scenario().parameters["FTCEKF"]["track_torque_gain"] is True
+    assert "track_torque_gain" not in make_params({}).scenario().parameters["FTCEKF"]
+    assert params_hash(make_params({})) == params_hash(make_params({"track_torque_gain": False}))
+    with pytest.raises(ConfigError, match="track_torque_gain: must be a bool"):
+        FaultToleranceConfig(track_torque_gain=1)

@@ -763,6 +763,15 @@ class FaultToleranceConfig:
         ``torque_gain_states`` alone.  It needs this layer's history (``enabled``); without
         it, or before the first snapshot that old, CEKF2 takes the torque gains alone.  Off by
         default (the paper's switch).
+    track_torque_gain : bool
+        Before any declaration of the gyro, CEKF2 takes CEKF1's torque gains
+        (``FilterTuning.torque_gain_states``) from the newest snapshot at least
+        ``torque_gain_lookback_s`` old at every snapshot, flown as known, as at the
+        hand-over.  Without it CEKF2 flies the nominal inertia until the gyro fails, and on
+        a vehicle whose inertia is off by 9 %, with the controller's chattering, its attitude
+        sits 5-15 deg off and its magnetometer test (run on CEKF2) fires on a healthy sensor.
+        A gyro fault reaches CEKF2 through the gains only after the look-back, by when the
+        detector has declared a total failure.  Off by default.
     """
 
     enabled: bool | None = None
@@ -777,9 +786,10 @@ class FaultToleranceConfig:
     dr_q4: float = 1.0e-3
     keep_last_attitude: bool = False
     handover_state: bool = False
+    track_torque_gain: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("keep_last_attitude", "handover_state"):
+        for name in ("keep_last_attitude", "handover_state", "track_torque_gain"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ConfigError(name, f"must be a bool, got {getattr(self, name)!r}")
             object.__setattr__(self, name, bool(getattr(self, name)))

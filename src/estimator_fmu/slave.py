@@ -362,6 +362,11 @@ class FTCEKF(ProjectSlave):
                                  "from before the faulty readings (torque_gain_lookback_s old) and replays the "
                                  "magnetometer and GPS readings since then; off: the paper's switch to the "
                                  "warm CEKF2")
+        self.boolean("track_torque_gain", "parameter", start=_FT.track_torque_gain,
+                     description="before any declaration of the gyro, CEKF2 takes CEKF1's torque gains "
+                                 "(torque_gain_states) from a snapshot torque_gain_lookback_s old at every "
+                                 "snapshot, flown as known; off: CEKF2 flies the nominal inertia until the "
+                                 "hand-over")
         self.real("history_s", "parameter", unit="s", min=0.0, max=MAX_HISTORY_S, start=_FT.history_s,
                   description=f"readings and filter states kept for rollback and replay on an exclusion [s], "
                               f"in (0, {MAX_HISTORY_S:g}]")
@@ -501,7 +506,8 @@ class FTCEKF(ProjectSlave):
                                         gyro_readmit_s=float(self.readmit_gyro_s), history_s=float(self.history_s),
                                         dr_q3=float(self.dr_q3), dr_q4=float(self.dr_q4),
                                         keep_last_attitude=bool(self.keep_last_attitude),
-                                        handover_state=bool(self.handover_state), **tests)
+                                        handover_state=bool(self.handover_state),
+                                        track_torque_gain=bool(self.track_torque_gain), **tests)
         except ConfigError as exc:
             var = {"gyro_readmit_s": "readmit_gyro_s"}.get(exc.field, exc.field)
             raise SlaveError(f"{var}: {str(exc).split(': ', 1)[1]}") from exc

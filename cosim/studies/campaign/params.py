@@ -242,6 +242,9 @@ class RunParams:
     #: CEKF2 restarts from CEKF1's state from before the gyro's faulty readings when the gyro is
     #: declared (FaultToleranceConfig.handover_state)
     handover_state: bool = False
+    #: CEKF2 follows CEKF1's torque gains (from the look-back snapshot) before the gyro is
+    #: declared (FaultToleranceConfig.track_torque_gain)
+    track_torque_gain: bool = False
     Q_gyro_bias: Optional[float] = None
     Q_mag_bias: Optional[float] = None
     Q_dist_torque: Optional[float] = None
@@ -370,7 +373,7 @@ class RunParams:
                  for sn in FT_SENSORS}
         return FaultToleranceConfig(enabled={"auto": None, "on": True, "off": False}[self.fault_tolerance],
                                     gyro=bool(self.monitor_gyro), keep_last_attitude=self.keep_last_attitude,
-                                    handover_state=self.handover_state,
+                                    handover_state=self.handover_state, track_torque_gain=self.track_torque_gain,
                                     **tests)
 
     def q_values(self) -> tuple[float, float, float, float]:
@@ -527,6 +530,8 @@ class RunParams:
             est.update(keep_last_attitude=True)
         if self.handover_state:
             est.update(handover_state=True)
+        if self.track_torque_gain:
+            est.update(track_torque_gain=True)
         est.update(fault_tolerance=self.fault_tolerance,
                    **{f"monitor_{sn}": bool(getattr(self, f"monitor_{sn}")) for sn in ("gyro",) + FT_SENSORS})
         for sn in FT_SENSORS:
@@ -658,7 +663,7 @@ _HASH_OMIT_AT_DEFAULT = (("airframe",) + AIRFRAME_OVERRIDES
                          + ("gyro_bias_states", "mag_bias_states", "disturbance_states", "drag_state", "wind_states",
                             "gyro_scale_states", "torque_gain_states", "gust_states", "torque_gain_all_terms",
                             "force_gain_states", "keep_last_attitude", "handover_state", "output_correction", "estimator_airframe",
-                            "smc_attitude_k_over_sigma_1_s", "smc_motor_lag_s", "nis_calibration_spread",
+                            "smc_attitude_k_over_sigma_1_s", "smc_motor_lag_s", "nis_calibration_spread", "track_torque_gain",
                             "ft_window_gps_pos")
                          + _AUG_OPTIONAL)
 
