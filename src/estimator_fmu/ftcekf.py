@@ -192,7 +192,8 @@ class FTCEKF:
         self.fault_tolerance = ft
         self._ft = ft.enabled
         # CEKF2 follows CEKF1's torque gains before the gyro's declaration (FaultToleranceConfig)
-        self._track_tg = bool(ft.enabled and ft.track_torque_gain and self.tuning.torque_gain_states)
+        self._track_tg = bool(ft.enabled and ft.track_torque_gain and self.tuning.torque_gain_states
+                              and self.cekf2 is not None)
         arm = detector.arming_delay_s
         self.monitors: dict[str, SensorMonitor] = {
             s: SensorMonitor(s, getattr(ft, s), arm) for s in _NON_GYRO}
@@ -617,8 +618,8 @@ class FTCEKF:
         if not (self.active.healthy and self.active.update_ok):
             self._check_active(t_k)
         if k % self._snap_every == 0:
-            if (self._track_tg and self.active_mode == 1 and not self.detector.fault_flag
-                    and not mons["gyro"].fault and f2 is not None and f2.healthy):
+            # (the gyro's latch mons["gyro"].fault is set in the step of its declaration)
+            if self._track_tg and self.active_mode == 1 and not mons["gyro"].fault and f2.healthy:
                 j = self._lookback_snapshot()
                 if j >= 0:
                     self._hand_torque_gain(j)     # CEKF2 follows CEKF1's gains, a look-back behind
