@@ -96,7 +96,7 @@ def test_the_block_is_appended_and_off_by_default():
 
 
 # ------------------------------------------------------------------ closed loop
-def _flight(**kw):
+def _flight(record: bool = False, **kw):
     from cosim.studies.campaign.params import make_params
     from cosim.flight import coreloop
     made = []
@@ -113,7 +113,7 @@ def _flight(**kw):
     p = make_params(d, "test")
     coreloop.FTCEKF = keep
     try:
-        res = coreloop.simulate(p.loop_config(), record=False)
+        res = coreloop.simulate(p.loop_config(), record=record)
     finally:
         coreloop.FTCEKF = orig
     return res, made[0], p
@@ -303,6 +303,44 @@ def test_cekf2_tracks_cekf1s_torque_gains_before_the_gyro_fails(monkeypatch):
     assert all(t <= t_decl + 0.011 for t, _, _ in calls) and len(calls) > 50
 
 
+def test_onset_lookback_keeps_cekf2_off_a_drifting_gyro(monkeypatch):
+    """gyro_onset_lookback: a gyro drift (0.02 rad/s^2, 50_sensor_failures' figure) is declared by
+    the window NIS seconds after its onset.  With the plain look-back (0.5 s) CEKF2 restarts from
+    a CEKF1 that has fused the drifting readings all that time; with the onset-aware one no
+    snapshot is newer than the last step with the gyro's NIS at its healthy mean, none of the 2 s
+    history is that old, CEKF2 keeps its own state, and the attitude after the declaration is
+    better.  (On a zero gyro, declared in 0.02 s, both choose the same snapshot: the campaign's
+    d00000-c007 flight, equal to the last digit.)"""
+    restarts = []
+    orig = FTCEKF._restart_cekf2
+
+    def restart(self, j):
+        restarts.append((self._snk[j], self._k))
+        orig(self, j)
+    monkeypatch.setattr(FTCEKF, "_restart_cekf2", restart)
+    tf = 30.0
+    kw = dict(record=True, handover_state=True, inertia_factor=1.0, duration_s=45.0, fault_sensor="gyro",
+              fault_mode="drift", fault_magnitude=0.02, fault_time_s=tf)
+
+    def after(res, est):
+        t_decl = min(e["time_s"] for e in est.events if e["sensor"] == "gyro" and e["event"] == "declared")
+        m = res.t > t_decl + 2.0
+        err = np.angle(np.exp(1j * (res.x_hat[m, :3] - res.x_true[m, :3])))
+        return t_decl, np.degrees(np.sqrt(np.mean(err ** 2, axis=0)))
+    res, plain, _ = _flight(**kw)
+    t_plain, e_plain = after(res, plain)
+    assert len(restarts) == 1 and tf + 1.0 < t_plain          # declared seconds after the onset
+    k_snap, k_decl = restarts[0]
+    assert k_snap * TS > tf                                    # the restart's CEKF1 fused the drift
+    restarts.clear()
+    res, onset, _ = _flight(gyro_onset_lookback=True, **kw)
+    t_onset, e_onset = after(res, onset)
+    assert onset._onset_lb and t_onset == t_plain
+    assert restarts == []                                      # nothing clean in the history
+    assert tf - 1.0 < onset._gyro_quiet_k * TS < tf + 1.0 < t_onset - onset.fault_tolerance.history_s
+    assert np.all(e_onset < e_plain) and e_onset.max() < 2.0 < e_plain.max(), (e_plain, e_onset)
+
+
 def test_track_torque_gain_reaches_the_core_from_the_slave_and_a_campaign():
     from cosim.studies.campaign.params import make_params, params_hash
     from estimator_fmu.config import ConfigError, FaultToleranceConfig
@@ -317,3 +355,13 @@ def test_track_torque_gain_reaches_the_core_from_the_slave_and_a_campaign():
     assert params_hash(make_params({})) == params_hash(make_params({"track_torque_gain": False}))
     with pytest.raises(ConfigError, match="track_torque_gain: must be a bool"):
         FaultToleranceConfig(track_torque_gain=1)
+    # the onset-aware look-back: the same three doors, and nis mode only
+    assert make_slave(torque_gain_states=True, handover_state=True, gyro_onset_lookback=True).core._onset_lb
+    assert not make_slave(torque_gain_states=True, handover_state=True).core._onset_lb
+    p = make_params({"gyro_onset_lookback": True})
+    assert p.fault_tolerance_config().gyro_onset_lookback
+    assert p.scenario().parameters["FTCEKF"]["gyro_onset_lookback"] is True
+    assert "gyro_onset_lookback" not in make_params({}).scenario().parameters["FTCEKF"]
+    assert params_hash(make_params({})) == params_hash(make_params({"gyro_onset_lookback": False}))
+    with pytest.raises(ConfigError, match="gyro_onset_lookback: must be a bool"):
+        FaultToleranceConfig(gyro_onset_lookback="yes")

@@ -772,6 +772,16 @@ class FaultToleranceConfig:
         sits 5-15 deg off and its magnetometer test (run on CEKF2) fires on a healthy sensor.
         A gyro fault reaches CEKF2 through the gains only after the look-back, by when the
         detector has declared a total failure.  Off by default.
+    gyro_onset_lookback : bool
+        The look-back snapshot (``handover_state``'s restart, ``track_torque_gain``'s gains) is
+        also no newer than the last step at which the gyro detector's window mean of NIS was at
+        or below its healthy mean (the calibrated per-sample mean, 3 uncalibrated; "nis" mode
+        only).  A soft fault that the window test declares seconds after its onset (a drift of
+        0.02 rad/s^2: 4.5 s on the `realistic` gyro) has been fused by CEKF1 for all that time,
+        and a restart from a snapshot ``torque_gain_lookback_s`` old starts CEKF2 from a
+        contaminated state.  When no snapshot of the history (``history_s``) is that old, CEKF2
+        keeps its own state (it never used the gyro) and takes CEKF1's current torque gains.
+        Off by default.
     """
 
     enabled: bool | None = None
@@ -787,9 +797,10 @@ class FaultToleranceConfig:
     keep_last_attitude: bool = False
     handover_state: bool = False
     track_torque_gain: bool = False
+    gyro_onset_lookback: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("keep_last_attitude", "handover_state", "track_torque_gain"):
+        for name in ("keep_last_attitude", "handover_state", "track_torque_gain", "gyro_onset_lookback"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ConfigError(name, f"must be a bool, got {getattr(self, name)!r}")
             object.__setattr__(self, name, bool(getattr(self, name)))

@@ -211,6 +211,8 @@ class GyroFaultDetector:
     upper_mean, lower_mean : float
         The NIS window thresholds divided by N (same scale as ``statistic``);
         ``lower_mean`` is -inf when the lower test is disabled.
+    healthy_mean : float
+        The mean of ``statistic`` on a healthy gyro: 3, or the calibrated per-sample mean.
     """
 
     def __init__(self, config: DetectorConfig = DetectorConfig()) -> None:
@@ -252,6 +254,7 @@ class GyroFaultDetector:
         self.upper_threshold, self.lower_threshold = up[-1], lo[-1]
         self.upper_mean = self.upper_threshold / self._n
         self.lower_mean = self.lower_threshold / self._n
+        self.healthy_mean = a * k1         # the per-sample NIS mean of the (calibrated) model
 
     def reset(self) -> None:
         """Back to the state before the first sample."""

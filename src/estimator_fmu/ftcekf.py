@@ -194,6 +194,8 @@ class FTCEKF:
         # CEKF2 follows CEKF1's torque gains before the gyro's declaration (FaultToleranceConfig)
         self._track_tg = bool(ft.enabled and ft.track_torque_gain and self.tuning.torque_gain_states
                               and self.cekf2 is not None)
+        # the look-back also before the gyro's NIS left its healthy mean (FaultToleranceConfig)
+        self._onset_lb = bool(ft.enabled and ft.gyro_onset_lookback and detector.mode == "nis")
         arm = detector.arming_delay_s
         self.monitors: dict[str, SensorMonitor] = {
             s: SensorMonitor(s, getattr(ft, s), arm) for s in _NON_GYRO}
@@ -240,6 +242,7 @@ class FTCEKF:
         self.last_rollback_step: int | None = None   # step of the state the last exclusion rolled back to
         self.events: list[dict] = []               # {"event", "sensor", "time_s", "test"}
         self._k = 0                                # steps since the start (ring index)
+        self._gyro_quiet_k = 0                     # last step with the gyro's window NIS healthy
         self._ring_n = 0                           # ring sizes (allocated at the first step)
         self._make_plan()
 
@@ -516,6 +519,8 @@ class FTCEKF:
         nu_g, S_g = f1.nu.tolist()[g], f1.S[g, g].tolist()
         h_g = f1.h.tolist()[g] if self._need_h_gyro else None
         self.detector.step(t_k, z_gyro, nu_g, S_g, h_g)
+        if self._onset_lb and self.detector.statistic <= self.detector.healthy_mean:
+            self._gyro_quiet_k = self._k         # (NaN: not quiet)
         if self.monitor is not None:
             self.monitor.step(t_k, z_gyro, nu_g, S_g, h_g)      # passive: never switches
 
@@ -628,10 +633,14 @@ class FTCEKF:
     def _lookback_snapshot(self) -> int:
         """Index of the newest snapshot with a healthy CEKF1 at least ``torque_gain_lookback_s``
         old (the every-sensor layer's history), from before the faulty readings the gyro
-        detector needed; -1 without that layer or before the first such snapshot."""
+        detector needed (with ``gyro_onset_lookback`` also not after the last step at which
+        the gyro's window NIS was at its healthy mean); -1 without that layer or before the
+        first such snapshot."""
         if not (self._ft and self._ring_n and self._dt_s):
             return -1
         k_max = self._k - int(round(self.tuning.torque_gain_lookback_s / self._dt_s))
+        if self._onset_lb:
+            k_max = min(k_max, self._gyro_quiet_k)     # and before the gyro's NIS rose (a soft fault)
         best = -1
         for j, kj in enumerate(self._snk):
             if 0 <= kj <= k_max and self._snf[j][0] and (best < 0 or kj > self._snk[best]):
@@ -897,7 +906,7 @@ class FTCEKF:
     def _ft_state(self) -> dict:
         d = {"monitors": {s: m.get_state() for s, m in self.monitors.items()},
              "excluded": sorted(self.excluded), "handover_reason": self.handover_reason,
-             "events": [dict(e) for e in self.events], "k": self._k, "rollback": self.last_rollback_step, "ring_n": self._ring_n,
+             "events": [dict(e) for e in self.events], "k": self._k, "quiet_k": self._gyro_quiet_k, "rollback": self.last_rollback_step, "ring_n": self._ring_n,
              "q1": self.cekf1.q_diag.tolist(),
              "q2": None if self.cekf2 is None else self.cekf2.q_diag.tolist()}
         if self._ring_n:
@@ -917,6 +926,7 @@ class FTCEKF:
         self.handover_reason = int(d["handover_reason"])
         self.events = [dict(e) for e in d["events"]]
         self._k = int(d["k"])
+        self._gyro_quiet_k = int(d.get("quiet_k", 0))
         self.last_rollback_step = d["rollback"]
         self._keep = self._keep_mask()
         self._make_plan()

@@ -367,6 +367,11 @@ class FTCEKF(ProjectSlave):
                                  "(torque_gain_states) from a snapshot torque_gain_lookback_s old at every "
                                  "snapshot, flown as known; off: CEKF2 flies the nominal inertia until the "
                                  "hand-over")
+        self.boolean("gyro_onset_lookback", "parameter", start=_FT.gyro_onset_lookback,
+                     description="the look-back snapshot of handover_state and track_torque_gain is also no "
+                                 "newer than the last step at which the gyro's window mean of NIS was at its "
+                                 "healthy mean (a soft gyro fault declared seconds after its onset); none that "
+                                 "old in the history: CEKF2 keeps its own state; off: torque_gain_lookback_s alone")
         self.real("history_s", "parameter", unit="s", min=0.0, max=MAX_HISTORY_S, start=_FT.history_s,
                   description=f"readings and filter states kept for rollback and replay on an exclusion [s], "
                               f"in (0, {MAX_HISTORY_S:g}]")
@@ -507,7 +512,8 @@ class FTCEKF(ProjectSlave):
                                         dr_q3=float(self.dr_q3), dr_q4=float(self.dr_q4),
                                         keep_last_attitude=bool(self.keep_last_attitude),
                                         handover_state=bool(self.handover_state),
-                                        track_torque_gain=bool(self.track_torque_gain), **tests)
+                                        track_torque_gain=bool(self.track_torque_gain),
+                                        gyro_onset_lookback=bool(self.gyro_onset_lookback), **tests)
         except ConfigError as exc:
             var = {"gyro_readmit_s": "readmit_gyro_s"}.get(exc.field, exc.field)
             raise SlaveError(f"{var}: {str(exc).split(': ', 1)[1]}") from exc

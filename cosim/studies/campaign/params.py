@@ -245,6 +245,9 @@ class RunParams:
     #: CEKF2 follows CEKF1's torque gains (from the look-back snapshot) before the gyro is
     #: declared (FaultToleranceConfig.track_torque_gain)
     track_torque_gain: bool = False
+    #: the look-back snapshot also from before the gyro's NIS left its healthy mean
+    #: (FaultToleranceConfig.gyro_onset_lookback)
+    gyro_onset_lookback: bool = False
     Q_gyro_bias: Optional[float] = None
     Q_mag_bias: Optional[float] = None
     Q_dist_torque: Optional[float] = None
@@ -374,7 +377,7 @@ class RunParams:
         return FaultToleranceConfig(enabled={"auto": None, "on": True, "off": False}[self.fault_tolerance],
                                     gyro=bool(self.monitor_gyro), keep_last_attitude=self.keep_last_attitude,
                                     handover_state=self.handover_state, track_torque_gain=self.track_torque_gain,
-                                    **tests)
+                                    gyro_onset_lookback=self.gyro_onset_lookback, **tests)
 
     def q_values(self) -> tuple[float, float, float, float]:
         base = Q_PRESETS[self.q_preset]
@@ -532,6 +535,8 @@ class RunParams:
             est.update(handover_state=True)
         if self.track_torque_gain:
             est.update(track_torque_gain=True)
+        if self.gyro_onset_lookback:
+            est.update(gyro_onset_lookback=True)
         est.update(fault_tolerance=self.fault_tolerance,
                    **{f"monitor_{sn}": bool(getattr(self, f"monitor_{sn}")) for sn in ("gyro",) + FT_SENSORS})
         for sn in FT_SENSORS:
@@ -664,6 +669,7 @@ _HASH_OMIT_AT_DEFAULT = (("airframe",) + AIRFRAME_OVERRIDES
                             "gyro_scale_states", "torque_gain_states", "gust_states", "torque_gain_all_terms",
                             "force_gain_states", "keep_last_attitude", "handover_state", "output_correction", "estimator_airframe",
                             "smc_attitude_k_over_sigma_1_s", "smc_motor_lag_s", "nis_calibration_spread", "track_torque_gain",
+                            "gyro_onset_lookback",
                             "ft_window_gps_pos")
                          + _AUG_OPTIONAL)
 
