@@ -279,6 +279,38 @@ def test_uncomputable_statistic_fails_the_test():
     assert det.fault_flag and det.reason == "nis_undefined"
 
 
+def test_a_gross_error_is_declared_at_once():
+    """gross_factor: one reading whose NIS exceeds gross_factor x the one-sample threshold is
+    declared at that reading; a failing reading below that level, or any reading with the
+    option off, waits for the persistence.  The first failing sample is the declaration's."""
+    from scipy.special import chdtri
+    th1 = float(chdtri(3, 1e-8))                          # one-sample threshold, chi2(3) at pfa_upper
+    rng = np.random.default_rng(3)
+    healthy = list(rng.chisquare(3, 60))
+    for factor, nis, expected in ((10.0, 10.5 * th1, [1]), (10.0, 9.5 * th1, [0, 0, 1]), (0.0, 1e6, [0, 0, 1])):
+        m = SensorMonitor("gps_vel", SensorTestConfig(window=1, persistence=3, stuck_count=0, gross_factor=factor), 0.0)
+        for i, v in enumerate(healthy):
+            assert m.step(0.1 * i, [0.1 * i, 0.2, 0.3], v) == 0
+        codes = [m.step(6.0 + 0.1 * i, [0.5 + i, 0.2, 0.3], nis) for i in range(3)]
+        assert codes[:len(expected)] == expected, (factor, nis / th1, codes)
+        assert m.fault and FAULT_TESTS[m.test_code] == "nis_upper" and m.first_fail_s == pytest.approx(6.0)
+    with pytest.raises(ValueError, match="gross_factor: must be 0 \\(off\\) or > 1"):
+        SensorTestConfig(gross_factor=0.5)
+
+
+def test_gross_factor_reaches_the_tests_from_the_slave_and_a_campaign():
+    from cosim.studies.campaign.params import make_params, params_hash
+    from test_estimator_slave import make_slave
+    core = make_slave(nis_gross_factor=10.0, fault_tolerance="on").core
+    assert all(core.monitors[s].config.gross_factor == 10.0 for s in ("mag", "gps_pos", "gps_vel"))
+    assert make_slave(fault_tolerance="on").core.monitors["mag"].config.gross_factor == 0.0
+    p = make_params({"ft_gross_factor": 10.0})
+    assert p.fault_tolerance_config().gps_vel.gross_factor == 10.0
+    assert p.scenario().parameters["FTCEKF"]["nis_gross_factor"] == 10.0
+    assert "nis_gross_factor" not in make_params({}).scenario().parameters["FTCEKF"]
+    assert params_hash(make_params({})) == params_hash(make_params({"ft_gross_factor": 0.0}))
+
+
 # =============================================================================== two failures
 def test_gyro_then_magnetometer():
     faults = [FaultSpec("gyro", "zero", t_fault_s=TF), FaultSpec("mag", "zero", t_fault_s=TF + 10.0)]

@@ -690,6 +690,15 @@ class SensorTestConfig:
         The real-sensor settings of the test, as in :class:`DetectorConfig` (the
         quantization-aware stuck check, the NIS calibration after arming, the clip that
         is no stuck output, the calibration of the window sums' spread).
+    gross_factor : float
+        A single reading whose NIS exceeds this many times the test's one-sample threshold
+        (the chi-square quantile at ``pfa_upper``, calibrated once the NIS calibration has
+        ended) is declared at once, without waiting for ``persistence`` failing readings:
+        a gross error.  The filters fuse each reading before the declaration, and a 10 Hz
+        receiver's third reading is 0.2 s after its first; a whole receiver biased by 5 m
+        and 5 m/s gave its velocity a NIS of 2600, and CEKF1's update on it raised the
+        gyro's NIS past its threshold before the GPS velocity was declared.  0 = off
+        (default); else > 1.
     """
 
     enabled: bool = True
@@ -705,6 +714,7 @@ class SensorTestConfig:
     calibration_s: float | None = None
     saturation: float | None = None
     calibration_spread: bool = False
+    gross_factor: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, (bool, np.bool_)):
@@ -712,6 +722,10 @@ class SensorTestConfig:
         object.__setattr__(self, "enabled", bool(self.enabled))
         _check_windowed_test(self)
         object.__setattr__(self, "readmit_s", _nonneg("readmit_s", self.readmit_s))
+        g = _finite("gross_factor", self.gross_factor)
+        if g != 0.0 and not g > 1.0:
+            raise ConfigError("gross_factor", f"must be 0 (off) or > 1, got {g!r}")
+        object.__setattr__(self, "gross_factor", g)
 
 
 @dataclass(frozen=True)

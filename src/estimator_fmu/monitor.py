@@ -21,7 +21,8 @@ chi2(3) when the sensor is healthy and the filter consistent.  A test fails
   its first sample.
 
 ``persistence`` consecutive failing tests declare the fault (latched, with the
-code of the first failing test of the declaring run); a declared sensor whose
+code of the first failing test of the declaring run), or one reading whose NIS is
+``gross_factor`` one-sample thresholds out (off by default); a declared sensor whose
 tests pass for ``readmit_s`` without a failure is cleared (hysteresis: one
 failure restarts the clock).  A sensor declared again after a re-admission
 must pass twice as long as the time before (``readmit_s * 2^(n - 1)`` at its
@@ -107,6 +108,9 @@ class SensorMonitor:
         Code (:data:`FAULT_TESTS`) of the test that declared the current fault; 0 if none.
     first_fail_s : float or None
         Time of the first failing test of the run that declared the fault [s].
+    gross : bool
+        The last reading failed the upper test by ``config.gross_factor`` one-sample
+        thresholds (declared at once, without the persistence).
     """
 
     def __init__(self, name: str, config: SensorTestConfig, arming_delay_s: float) -> None:
@@ -129,6 +133,7 @@ class SensorMonitor:
                                            config.window if config.calibration_spread else 0)
                             if config.calibration_s else None)
         self._persist = config.persistence
+        self._gross = config.gross_factor       # a reading this many one-sample thresholds out: at once
         self._readmit = config.readmit_s
         self._arm_s = arming_delay_s - 1e-9
         self.reset()
@@ -155,6 +160,7 @@ class SensorMonitor:
         self._run_code = 0
         self.statistic = _NAN
         self.failing = 0
+        self.gross = False
 
     # ------------------------------------------------------------------ test
     def test(self, t_s: float, z, nis: float) -> int:
@@ -173,10 +179,12 @@ class SensorMonitor:
         z0, z1, z2 = z
         last, run = self._last, self._run
         code = _NONE
+        gross = False
         if not math.isfinite(z0 + z1 + z2):
             run[0] = run[1] = run[2] = 0
             last[0] = last[1] = last[2] = _NAN
             self.failing = _NONFINITE
+            self.gross = False
             return _NONFINITE
         run[0] = run[0] + 1 if z0 == last[0] else 1
         run[1] = run[1] + 1 if z1 == last[1] else 1
@@ -211,6 +219,8 @@ class SensorMonitor:
                                                            self.config.pfa_lower, *cal.scale())
             elif s > self._up[c - 1]:
                 code = _UPPER
+                if self._gross and nis > self._gross * self._up[0]:
+                    gross = True
             elif s < self._lo[c - 1]:
                 code = _LOWER
         else:
@@ -220,6 +230,7 @@ class SensorMonitor:
                               or (self._joint and min(run) >= self._joint)):
             code = _STUCK
         self.failing = code
+        self.gross = gross
         return code
 
     def step(self, t_s: float, z, nis: float) -> int:
@@ -239,7 +250,7 @@ class SensorMonitor:
                 if self._consec == 0:
                     self._run_start_s, self._run_code = float(t_s), code
                 self._consec += 1
-                if self._consec >= self._persist:
+                if self._consec >= self._persist or self.gross:
                     self.fault = True
                     self.test_code = self._run_code
                     self.first_fail_s = self._run_start_s

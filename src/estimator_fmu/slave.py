@@ -117,7 +117,7 @@ _FIELD_TO_VARIABLE = {"mode": "detector_mode", "scenario": "mode", "lsb": "lsb_g
 #: the same for the tests of mag, gps_pos, gps_vel (None: <field>_<sensor>)
 _SENSOR_FIELD_TO_VARIABLE = {"readmit_s": "readmit_{}_s", "lsb": "lsb_{}_uT", "noise_std": "noise_std_{}_uT",
                              "calibration_s": "nis_calibration_s", "stuck_pfa": "stuck_pfa",
-                             "calibration_spread": "nis_calibration_spread"}
+                             "calibration_spread": "nis_calibration_spread", "gross_factor": "nis_gross_factor"}
 _FIELD_TO_VARIABLE.update({f"X0[{i}]": f"{n}0_hat" for i, n in enumerate(STATE_NAMES)})
 
 _SENSOR_INPUTS = (
@@ -307,6 +307,11 @@ class FTCEKF(ProjectSlave):
                               "fitted to the measured NIS mean, spread and correlation); 0 = off (plain "
                               "chi-square); -1 = auto: 0 for noise_profile = paper, "
                               f"{PROFILE_CALIBRATION_S:g} s for the other profiles")
+        self.real("nis_gross_factor", "parameter", unit="1", min=0.0, start=0.0,
+                  description="a magnetometer or GPS reading whose NIS exceeds this many times its test's "
+                              "one-sample threshold is declared at once, without the persistence (a gross "
+                              "error the filters would otherwise fuse for persistence readings); 0 = off, "
+                              "else > 1")
         self.boolean("nis_calibration_spread", "parameter", start=False,
                      description="with a NIS calibration: also fit the thresholds to the measured spread of "
                                  "the window sums (bursts the lag-1 correlation misses); false = the lag-1 "
@@ -492,7 +497,8 @@ class FTCEKF(ProjectSlave):
         for sn in ("mag", "gps_pos", "gps_vel"):
             kw = {"enabled": bool(getattr(self, f"monitor_{sn}")), "stuck_pfa": float(self.stuck_pfa),
                   "calibration_s": _auto(self.nis_calibration_s),
-                  "calibration_spread": bool(self.nis_calibration_spread)}
+                  "calibration_spread": bool(self.nis_calibration_spread),
+                  "gross_factor": float(self.nis_gross_factor)}
             if sn == "mag":
                 kw.update(lsb=_auto(self.lsb_mag_uT), noise_std=_auto(self.noise_std_mag_uT))
             for suffix, kind, _unit, _desc in _SENSOR_PARAMS:

@@ -209,6 +209,9 @@ class RunParams:
     #: with a calibration, fit the window thresholds to the window sums' measured spread too
     #: (DetectorConfig / SensorTestConfig.calibration_spread; FTCEKF.fmu nis_calibration_spread)
     nis_calibration_spread: bool = False
+    #: a magnetometer or GPS reading this many one-sample thresholds out is declared at once
+    #: (SensorTestConfig.gross_factor; FTCEKF.fmu nis_gross_factor); 0 = off
+    ft_gross_factor: float = 0.0
     quantized_stuck: bool = True
     #: GPS readings fused at their time of validity this many periods back (estimator_fmu.delay;
     #: the ``realistic`` receiver's latency is 10); 0 = fused as current readings
@@ -372,7 +375,7 @@ class RunParams:
         tests = {sn: SensorTestConfig(enabled=bool(getattr(self, f"monitor_{sn}")), window=self._ft_window(sn),
                                       pfa_upper=self.ft_pfa_upper, pfa_lower=self.ft_pfa_lower,
                                       stuck_count=self.ft_stuck_count, persistence=self.ft_persistence,
-                                      **self._real_sensor_settings())
+                                      **self._real_sensor_settings(), **self._gross())
                  for sn in FT_SENSORS}
         return FaultToleranceConfig(enabled={"auto": None, "on": True, "off": False}[self.fault_tolerance],
                                     gyro=bool(self.monitor_gyro), keep_last_attitude=self.keep_last_attitude,
@@ -406,6 +409,9 @@ class RunParams:
         return {"lsb": None if self.quantized_stuck else 0.0,
                 "calibration_s": None if self.nis_calibration_s == -1.0 else self.nis_calibration_s,
                 "calibration_spread": self.nis_calibration_spread}
+
+    def _gross(self) -> dict:
+        return {"gross_factor": self.ft_gross_factor} if self.ft_gross_factor else {}
 
     def detector(self) -> DetectorConfig:
         return DetectorConfig(mode=self.detector_mode, window=self.window, pfa_upper=self.pfa_upper,
@@ -545,6 +551,8 @@ class RunParams:
                         f"persistence_{sn}": self.ft_persistence})
         if self.nis_calibration_spread:
             est.update(nis_calibration_spread=True)
+        if self.ft_gross_factor:
+            est.update(nis_gross_factor=float(self.ft_gross_factor))
         est.update(noise_profile=self.noise, nis_calibration_s=float(self.nis_calibration_s),
                    latency_gps_steps=int(self.latency_gps_steps))
         if self.output_correction:
@@ -669,7 +677,7 @@ _HASH_OMIT_AT_DEFAULT = (("airframe",) + AIRFRAME_OVERRIDES
                             "gyro_scale_states", "torque_gain_states", "gust_states", "torque_gain_all_terms",
                             "force_gain_states", "keep_last_attitude", "handover_state", "output_correction", "estimator_airframe",
                             "smc_attitude_k_over_sigma_1_s", "smc_motor_lag_s", "nis_calibration_spread", "track_torque_gain",
-                            "gyro_onset_lookback",
+                            "gyro_onset_lookback", "ft_gross_factor",
                             "ft_window_gps_pos")
                          + _AUG_OPTIONAL)
 
