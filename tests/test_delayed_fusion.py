@@ -147,14 +147,15 @@ def _stuck_declaration_step(zg, li, det):
             last[i] = v
         if j * TS < cfg.arming_delay_s - 1e-9:
             continue
-        failing = max(run) >= det.stuck_count or (det.joint_stuck_count and min(run) >= det.joint_stuck_count)
+        failing = (max(run) >= det.stuck_count or (det.joint_stuck_count and min(run) >= det.joint_stuck_count)
+                   or not np.all(np.isfinite(zg[j])))
         consec = consec + 1 if failing else 0
         if consec >= cfg.persistence:
             return k
     return None
 
 
-@pytest.mark.parametrize("mode", ["zero", "stuck"])
+@pytest.mark.parametrize("mode", ["zero", "stuck", "nan"])
 def test_arrival_watch_declares_a_total_gyro_failure_as_its_readings_arrive(mode):
     """With the GPS 10 steps late and the gyro on time the core runs 10 steps behind.  The arrival
     watch (the detector's stuck check on each gyro reading as it comes) raises the fault flag at
@@ -183,6 +184,7 @@ def test_arrival_watch_declares_a_total_gyro_failure_as_its_readings_arrive(mode
     assert [e["known_s"] for e in ev] == sorted(e["known_s"] for e in ev)
     arrival = [e for e in ev if e.get("at") == "arrival"]
     assert len(arrival) == 1 and arrival[0]["sensor"] == "gyro" and arrival[0]["known_s"] == k_w * TS
+    assert arrival[0]["test"] == ("nonfinite" if mode == "nan" else "stuck")
     assert arrival[0]["time_s"] == (k_w - li) * TS
     core_gyro = [e for e in ev if e["sensor"] == "gyro" and e.get("at") != "arrival" and e["event"] == "declared"]
     assert core_gyro and all(abs(e["known_s"] - e["time_s"] - 10 * TS) < 1e-12 for e in core_gyro)

@@ -21,9 +21,9 @@ that showed the fault, which the core sees D - latency steps after it arrived.
 Two things put the gyro's declaration back on the flight's time base:
 
 * **the arrival watch**: the stuck check (a dead gyro repeats bit-identical codes,
-  estimator_fmu.calibration's run lengths, the detector's persistence and arming) needs
-  no filter, so it runs on each gyro reading as it arrives.  A total failure (zero,
-  stuck) is then declared ``latency_gps_steps - latency_imu_steps`` steps before the
+  estimator_fmu.calibration's run lengths, the detector's persistence and arming) and the
+  non-finite check need no filter, so they run on each gyro reading as it arrives.  A total
+  failure (zero, stuck, nan) is then declared ``latency_gps_steps - latency_imu_steps`` steps before the
   core's own stuck check, on the same readings, would see it: :attr:`fault_flag` goes up
   at once.  The core's estimate is not changed (it has not reached those readings; its
   own test declares the fault when it does);
@@ -250,15 +250,17 @@ class DelayedFusion:
     def _watch_step(self, z_gyro, dt: float) -> None:
         """The stuck check on the gyro reading that has just arrived (valid latency_imu steps ago)."""
         run = self._w_run
-        stuck_runs([float(z_gyro[0]), float(z_gyro[1]), float(z_gyro[2])], self._w_last, run, self._w_sat)
+        bad = stuck_runs([float(z_gyro[0]), float(z_gyro[1]), float(z_gyro[2])], self._w_last, run, self._w_sat)
         t_valid = (self._n - self.latency_imu_steps) * dt      # as the core's clock counts it
         if not t_valid >= self._w_arm_s:
             return
-        self._w_consec = self._w_consec + 1 if stuck_failing(run, *self._w_counts) else 0
+        # a non-finite reading fails as the core's detector fails it ("nan"); so does a stuck run
+        self._w_consec = self._w_consec + 1 if bad or stuck_failing(run, *self._w_counts) else 0
         if self._w_consec >= self._w_persist:
             self._early = (t_valid, self._n * dt)
-            self._w_events.append({"event": "declared", "sensor": "gyro", "time_s": t_valid, "test": "stuck",
-                                   "known_s": self._n * dt, "at": "arrival"})
+            self._w_events.append({"event": "declared", "sensor": "gyro", "time_s": t_valid,
+                                   "test": "nonfinite" if bad else "stuck", "known_s": self._n * dt,
+                                   "at": "arrival"})
 
     # ------------------------------------------------------------------ outputs
     @property
