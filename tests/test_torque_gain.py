@@ -341,6 +341,34 @@ def test_onset_lookback_keeps_cekf2_off_a_drifting_gyro(monkeypatch):
     assert np.all(e_onset < e_plain) and e_onset.max() < 2.0 < e_plain.max(), (e_plain, e_onset)
 
 
+def test_onset_lookback_is_the_plain_one_during_the_nis_calibration(monkeypatch):
+    """Until the gyro's NIS calibration has ended its healthy mean is not known: a zero gyro
+    declared then (here at 15 s, calibration 5-25 s) restarts CEKF2 from the same snapshot with
+    the option as without, even where the NIS sits above the uncalibrated mean of 3 throughout
+    (as on the mismatched vehicles of campaign 102; here made so by an uncalibrated healthy mean
+    below any NIS)."""
+    from estimator_fmu import detector as det_mod
+    set_th = det_mod.GyroFaultDetector._set_thresholds
+
+    def thresholds(self, a, k1, r=0.0):
+        set_th(self, a, k1, r)
+        if (a, k1, r) == det_mod.PLAIN_MODEL:
+            self.healthy_mean = -1.0
+    monkeypatch.setattr(det_mod.GyroFaultDetector, "_set_thresholds", thresholds)
+    restarts = []
+    orig = FTCEKF._restart_cekf2
+
+    def restart(self, j):
+        restarts.append(self._snk[j])
+        orig(self, j)
+    monkeypatch.setattr(FTCEKF, "_restart_cekf2", restart)
+    kw = dict(handover_state=True, duration_s=17.0, fault_sensor="gyro", fault_mode="zero", fault_time_s=15.0)
+    _, est, _ = _flight(**kw)
+    _, on, _ = _flight(gyro_onset_lookback=True, **kw)
+    assert on._onset_lb and not on.detector.calibration.done
+    assert len(restarts) == 2 and restarts[0] == restarts[1] and restarts[0] * TS > 14.0, restarts
+
+
 def test_track_torque_gain_reaches_the_core_from_the_slave_and_a_campaign():
     from cosim.studies.campaign.params import make_params, params_hash
     from estimator_fmu.config import ConfigError, FaultToleranceConfig

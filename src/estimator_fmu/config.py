@@ -790,7 +790,8 @@ class FaultToleranceConfig:
         The look-back snapshot (``handover_state``'s restart, ``track_torque_gain``'s gains) is
         also no newer than the last step at which the gyro detector's window mean of NIS was at
         or below its healthy mean (the calibrated per-sample mean, 3 uncalibrated; "nis" mode
-        only).  A soft fault that the window test declares seconds after its onset (a drift of
+        only; during the NIS calibration, which has not measured that mean yet, the plain
+        look-back).  A soft fault that the window test declares seconds after its onset (a drift of
         0.02 rad/s^2: 4.5 s on the `realistic` gyro) has been fused by CEKF1 for all that time,
         and a restart from a snapshot ``torque_gain_lookback_s`` old starts CEKF2 from a
         contaminated state.  When no snapshot of the history (``history_s``) is that old, CEKF2

@@ -519,8 +519,13 @@ class FTCEKF:
         nu_g, S_g = f1.nu.tolist()[g], f1.S[g, g].tolist()
         h_g = f1.h.tolist()[g] if self._need_h_gyro else None
         self.detector.step(t_k, z_gyro, nu_g, S_g, h_g)
-        if self._onset_lb and self.detector.statistic <= self.detector.healthy_mean:
-            self._gyro_quiet_k = self._k         # (NaN: not quiet)
+        if self._onset_lb:
+            det = self.detector
+            cal = det.calibration
+            # (NaN: not quiet); until its calibration has ended the healthy mean is not known,
+            # and the look-back is the plain one
+            if det.statistic <= det.healthy_mean or (cal is not None and not cal.done):
+                self._gyro_quiet_k = self._k
         if self.monitor is not None:
             self.monitor.step(t_k, z_gyro, nu_g, S_g, h_g)      # passive: never switches
 
