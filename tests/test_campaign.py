@@ -565,6 +565,18 @@ def test_sensor_metrics_isolation_delay_false_alarms():
     assert d["fault_detection_delay_s"] == pytest.approx(0.04)
     assert d["fault_detection_validity_delay_s"] == pytest.approx(0.02)
     assert d["declared_gyro_time_s"] == 20.02 and d["declared_gyro_test"] == "nis_upper"
+    # a latent receiver (realistic: 0.1 s): the fault acts on the output, and the sample delivered
+    # at the onset is valid 0.1 s before it; its declaration on that validity time is a detection
+    r = make_params({"duration_s": 60.0, "noise": "realistic", "fault_sensor": "gps_pos", "fault_mode": "zero",
+                     "fault_time_s": 20.05})
+    ev = [{"event": "declared", "sensor": "gps_pos", "time_s": 20.0, "test": "nis_upper", "known_s": 20.1}]
+    d = sensor_metrics(r, t, xt, xh, ev, True)
+    assert d["fault_detected"] and d["isolation_correct"] and not d["ft_false_alarm"]
+    assert d["fault_detection_delay_s"] == pytest.approx(0.05)
+    assert d["fault_detection_validity_delay_s"] == pytest.approx(0.05)
+    early = [{"event": "declared", "sensor": "gps_pos", "time_s": 19.9, "test": "nis_upper", "known_s": 20.0}]
+    assert sensor_metrics(r, t, xt, xh, early, True)["ft_false_alarm"]       # before its first faulty reading
+    assert sensor_metrics(r, t, xt, xh, [dict(ev[0], sensor="mag")], True)["ft_false_alarm"]   # not the GPS's
 
 
 def test_gps_receiver_and_second_fault_params():

@@ -19,6 +19,7 @@ from scipy.stats import chi2
 
 from cosim.studies.campaign.params import RunParams
 from estimator_fmu.config import MONITORED_SENSORS
+from sensors_fmu.models import NOISE_PROFILES
 
 #: RMSE windows, relative to the fault time tf (nominal flights: tf = the end).
 #: name -> description.
@@ -143,7 +144,9 @@ def sensor_metrics(p: RunParams, t: np.ndarray, x_true: np.ndarray, x_hat: Optio
     receiver channel's) first declaration at or after the onset, minus the onset, in flight time
     (the events' ``known_s``: when the estimator knew; on a delayed horizon later than the
     validity time ``time_s`` of the reading that showed it, estimator_fmu.delay), and
-    ``fault_detection_validity_delay_s`` the same on validity time (equal without a latency);
+    ``fault_detection_validity_delay_s`` the same on validity time (equal without a latency),
+    from the validity of the first faulty reading: a fault acts on the output, and the GPS
+    sample delivered at the onset is the truth ``gps_latency_s`` older;
     ``ft_false_alarms``: declarations (first per sensor) before the onset or of a sensor that
     did not fail, ``ft_false_alarm_tests`` their "sensor:test" list, ``ft_false_alarm_time_s``
     the first; ``crashed``: the flight ended before its planned end;
@@ -153,6 +156,11 @@ def sensor_metrics(p: RunParams, t: np.ndarray, x_true: np.ndarray, x_hat: Optio
     """
     tf, tf2 = p.fault_time, p.fault2_time
     eps = 1e-9
+    # a fault acts on the sensor's output (sensors_fmu.core): the GPS sample delivered at the
+    # onset is the truth gps_latency_s earlier, so on the events' validity time base the GPS's
+    # faulty readings start that much before the onset
+    lat = {s: (NOISE_PROFILES[p.noise].gps_latency_s if s in ("gps_pos", "gps_vel") else 0.0)
+           for s in MONITORED_SENSORS}
     first: dict = {}
     known: dict = {}
     for e in events:
@@ -169,9 +177,9 @@ def sensor_metrics(p: RunParams, t: np.ndarray, x_true: np.ndarray, x_hat: Optio
         m[f"declared_{s}_test"] = test
     failed = set(p.failed_sensors)
     failed2 = ({"gps_pos", "gps_vel"} if p.fault2_sensor == "gps" else {p.fault2_sensor}) if tf2 is not None else set()
-    after = [s for s, (ts, _) in first.items() if tf is not None and ts >= tf - eps]
+    after = [s for s, (ts, _) in first.items() if tf is not None and ts >= tf - lat[s] - eps]
     false = sorted(((ts, s, test) for s, (ts, test) in first.items()
-                    if tf is None or ts < tf - eps or s not in failed | failed2))
+                    if tf is None or ts < tf - lat[s] - eps or s not in failed | failed2))
     m["declared_after"] = declared_set_label(after)
     m["ft_false_alarms"] = len(false)
     m["ft_false_alarm"] = bool(false)
@@ -179,12 +187,12 @@ def sensor_metrics(p: RunParams, t: np.ndarray, x_true: np.ndarray, x_hat: Optio
     m["ft_false_alarm_time_s"] = false[0][0] if false else math.nan
     primary = [s for s in after if s not in failed2 or s in failed]
     m["isolation_correct"] = bool(tf is not None and isolation_correct(p.fault_sensor, primary) and not false)
-    hit = [s for s in failed if s in first and first[s][0] >= tf - eps] if tf is not None else []
+    hit = [s for s in failed if s in first and first[s][0] >= tf - lat[s] - eps] if tf is not None else []
     m["fault_detected"] = bool(hit)
     m["fault_detection_delay_s"] = (min(known[s] for s in hit) - tf) if hit else math.nan
-    m["fault_detection_validity_delay_s"] = (min(first[s][0] for s in hit) - tf) if hit else math.nan
+    m["fault_detection_validity_delay_s"] = (min(first[s][0] - (tf - lat[s]) for s in hit)) if hit else math.nan
     if tf2 is not None:
-        hit2 = [s for s in failed2 if s in first and first[s][0] >= tf2 - eps]
+        hit2 = [s for s in failed2 if s in first and first[s][0] >= tf2 - lat[s] - eps]
         m["fault2_detected"] = bool(hit2)
         m["fault2_detection_delay_s"] = (min(known[s] for s in hit2) - tf2) if hit2 else math.nan
     m["crashed"] = not bool(completed)
