@@ -294,6 +294,13 @@ def test_a_gross_error_is_declared_at_once():
         codes = [m.step(6.0 + 0.1 * i, [0.5 + i, 0.2, 0.3], nis) for i in range(3)]
         assert codes[:len(expected)] == expected, (factor, nis / th1, codes)
         assert m.fault and FAULT_TESTS[m.test_code] == "nis_upper" and m.first_fail_s == pytest.approx(6.0)
+    # a non-finite reading is the grossest error: at once with the option, after the persistence without
+    for factor, expected in ((10.0, [1]), (0.0, [0, 0, 1])):
+        m = SensorMonitor("gps_pos", SensorTestConfig(window=1, persistence=3, stuck_count=0, gross_factor=factor), 0.0)
+        for i, v in enumerate(healthy):
+            m.step(0.1 * i, [0.1 * i, 0.2 + i, 0.3], v)
+        codes = [m.step(6.0 + 0.1 * i, [math.nan, 0.2, 0.3], math.nan) for i in range(3)]
+        assert codes[:len(expected)] == expected and FAULT_TESTS[m.test_code] == "nonfinite", (factor, codes)
     with pytest.raises(ValueError, match="gross_factor: must be 0 \\(off\\) or > 1"):
         SensorTestConfig(gross_factor=0.5)
 

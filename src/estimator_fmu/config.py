@@ -693,8 +693,8 @@ class SensorTestConfig:
     gross_factor : float
         A single reading whose NIS exceeds this many times the test's one-sample threshold
         (the chi-square quantile at ``pfa_upper``, calibrated once the NIS calibration has
-        ended) is declared at once, without waiting for ``persistence`` failing readings:
-        a gross error.  The filters fuse each reading before the declaration, and a 5 Hz
+        ended), or that is not finite, is declared at once, without waiting for
+        ``persistence`` failing readings: a gross error.  The filters fuse each reading before the declaration, and a 5 Hz
         receiver's third reading is 0.4 s after its first; a whole receiver biased by 5 m
         and 5 m/s gave its velocity a NIS of 2600, and CEKF1's update on it raised the
         gyro's NIS past its threshold before the GPS velocity was declared.  0 = off

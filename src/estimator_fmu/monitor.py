@@ -22,7 +22,7 @@ chi2(3) when the sensor is healthy and the filter consistent.  A test fails
 
 ``persistence`` consecutive failing tests declare the fault (latched, with the
 code of the first failing test of the declaring run), or one reading whose NIS is
-``gross_factor`` one-sample thresholds out (off by default); a declared sensor whose
+``gross_factor`` one-sample thresholds out or that is not finite (off by default); a declared sensor whose
 tests pass for ``readmit_s`` without a failure is cleared (hysteresis: one
 failure restarts the clock).  A sensor declared again after a re-admission
 must pass twice as long as the time before (``readmit_s * 2^(n - 1)`` at its
@@ -110,7 +110,8 @@ class SensorMonitor:
         Time of the first failing test of the run that declared the fault [s].
     gross : bool
         The last reading failed the upper test by ``config.gross_factor`` one-sample
-        thresholds (declared at once, without the persistence).
+        thresholds, or was not finite, with ``gross_factor`` > 0 (declared at once, without
+        the persistence).
     """
 
     def __init__(self, name: str, config: SensorTestConfig, arming_delay_s: float) -> None:
@@ -184,7 +185,7 @@ class SensorMonitor:
             run[0] = run[1] = run[2] = 0
             last[0] = last[1] = last[2] = _NAN
             self.failing = _NONFINITE
-            self.gross = False
+            self.gross = bool(self._gross)      # with gross errors on: the grossest of them
             return _NONFINITE
         run[0] = run[0] + 1 if z0 == last[0] else 1
         run[1] = run[1] + 1 if z1 == last[1] else 1
