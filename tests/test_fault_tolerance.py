@@ -316,6 +316,9 @@ def test_gross_factor_reaches_the_tests_from_the_slave_and_a_campaign():
     assert p.scenario().parameters["FTCEKF"]["nis_gross_factor"] == 10.0
     assert "nis_gross_factor" not in make_params({}).scenario().parameters["FTCEKF"]
     assert params_hash(make_params({})) == params_hash(make_params({"ft_gross_factor": 0.0}))
+    from estimator_fmu.slave import SlaveError
+    with pytest.raises(SlaveError, match="nis_gross_factor: must be 0 \\(off\\) or > 1"):
+        make_slave(nis_gross_factor=0.5, fault_tolerance="on")
 
 
 # =============================================================================== two failures

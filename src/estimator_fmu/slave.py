@@ -309,9 +309,9 @@ class FTCEKF(ProjectSlave):
                               f"{PROFILE_CALIBRATION_S:g} s for the other profiles")
         self.real("nis_gross_factor", "parameter", unit="1", min=0.0, start=0.0,
                   description="a magnetometer or GPS reading whose NIS exceeds this many times its test's "
-                              "one-sample threshold, or that is not finite, is declared at once, without the persistence (a gross "
-                              "error the filters would otherwise fuse for persistence readings); 0 = off, "
-                              "else > 1")
+                              "one-sample threshold, or that is not finite, is declared at once, without the "
+                              "persistence (a gross error the filters would otherwise fuse for persistence "
+                              "readings); 0 = off, else > 1")
         self.boolean("nis_calibration_spread", "parameter", start=False,
                      description="with a NIS calibration: also fit the thresholds to the measured spread of "
                                  "the window sums (bursts the lag-1 correlation misses); false = the lag-1 "
