@@ -294,6 +294,12 @@ def test_a_gross_error_is_declared_at_once():
         codes = [m.step(6.0 + 0.1 * i, [0.5 + i, 0.2, 0.3], nis) for i in range(3)]
         assert codes[:len(expected)] == expected, (factor, nis / th1, codes)
         assert m.fault and FAULT_TESTS[m.test_code] == "nis_upper" and m.first_fail_s == pytest.approx(6.0)
+    # the sample alone decides: a 500-sample window of small NIS still passes its sum test with it
+    m = SensorMonitor("gps_vel", SensorTestConfig(window=500, persistence=3, stuck_count=0, gross_factor=10.0), 0.0)
+    for i in range(499):
+        assert m.step(0.1 * i, [0.1 * i, 0.2 + i, 0.3], 0.5) == 0
+    assert m.step(50.0, [0.5, 0.2, 0.3], 10.5 * th1) == 1 and m.gross
+    assert 10.5 * th1 + 499 * 0.5 < m._up[-1]                   # (the window's sum test alone passes)
     # a non-finite reading is the grossest error: at once with the option, after the persistence without
     for factor, expected in ((10.0, [1]), (0.0, [0, 0, 1])):
         m = SensorMonitor("gps_pos", SensorTestConfig(window=1, persistence=3, stuck_count=0, gross_factor=factor), 0.0)

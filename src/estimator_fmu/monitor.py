@@ -218,12 +218,14 @@ class SensorMonitor:
                 if cal.add(t_s, nis):
                     self._up, self._lo = window_thresholds(self._n, self.config.pfa_upper,
                                                            self.config.pfa_lower, *cal.scale())
-            elif s > self._up[c - 1]:
-                code = _UPPER
+            else:
+                if s > self._up[c - 1]:
+                    code = _UPPER
+                elif s < self._lo[c - 1]:
+                    code = _LOWER
                 if self._gross and nis > self._gross * self._up[0]:
-                    gross = True
-            elif s < self._lo[c - 1]:
-                code = _LOWER
+                    # on the sample alone: a long window's sum may still pass with it
+                    code, gross = _UPPER, True
         else:
             code = _UNDEFINED
         st = self._stuck
