@@ -747,24 +747,25 @@ def _cell(text) -> str:
 
 
 def variable_tables(fmu_path: str | Path) -> str:
-    """Markdown tables of FTCEKF.fmu's variables, from its modelDescription.xml:
-    inputs and outputs (name, causality, type, unit, meaning), then the
-    parameters with their defaults and ranges."""
+    """Markdown tables of FTCEKF.fmu's variables: inputs and outputs (name, causality, type,
+    unit, meaning) from its modelDescription.xml, then the parameters from the option schema
+    (estimator_fmu.options.options_markdown), which must be the FMU's parameters."""
     from fmpy import read_model_description
     md = read_model_description(str(extracted_fmu(fmu_path)))      # size-checked extraction
     lines = ["| name | causality | type | unit | meaning |", "|---|---|---|---|---|"]
     for v in md.modelVariables:
         if v.causality in ("input", "output"):
             lines.append(f"| `{v.name}` | {v.causality} | {v.type} | {_cell(v.unit)} | {_cell(v.description)} |")
+    from estimator_fmu.options import options_markdown
     lines += ["", "Parameters (causality parameter, variability fixed: set them before "
-              "fmi2ExitInitializationMode):", "",
-              "| name | type | unit | default | min | max | meaning |", "|---|---|---|---|---|---|---|"]
-    for v in md.modelVariables:
-        if v.causality == "parameter":
-            start = f'"{v.start}"' if v.type == "String" else v.start
-            lines.append(f"| `{v.name}` | {v.type} | {_cell(v.unit)} | {_cell(start)} | {_cell(v.min)} | "
-                         f"{_cell(v.max)} | {_cell(v.description)} |")
-    return "\n".join(lines) + "\n"
+              "fmi2ExitInitializationMode), from the option schema (`estimator_fmu.options`): the start "
+              "value is the `paper` preset; the `robust` column is that preset's entry, taken by every "
+              "parameter left at its start value when `preset` is `robust` or `auto`:", ""]
+    params = [v.name for v in md.modelVariables if v.causality == "parameter"]
+    from estimator_fmu.options import OPTIONS
+    if params != [o.name for o in OPTIONS]:
+        raise ValueError(f"{fmu_path}: its parameters are not the option schema's (rebuild the FMU)")
+    return "\n".join(lines) + "\n" + options_markdown()
 
 
 def generated_block(text: str) -> str:

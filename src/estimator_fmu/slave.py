@@ -16,21 +16,17 @@ import math
 from fmi_support.slave_base import ProjectSlave, SlaveError
 from plant_fmu.slave import check_declared
 from plant_fmu.params import STATE_DESCRIPTIONS, STATE_NAMES, STATE_UNITS, QuadrotorParams, TABLE4
-from sensors_fmu.models import NOISE_PROFILES
-from plant_fmu.airframe import AIRFRAME_DESCRIPTIONS, AIRFRAME_UNITS
 from estimator_fmu.config import (DETECTOR_MODES, GYRO_MODELS, MONITORED_SENSORS, PAPER_W_SOURCES,
-                                  PROCESS_AIRFRAME, PROFILE_CALIBRATION_S, Q_PRESETS, R_NAMES, SCENARIOS, X0_PAPER, ConfigError,
+                                  PROCESS_AIRFRAME, Q_PRESETS, R_NAMES, SCENARIOS, ConfigError,
                                   DetectorConfig, FaultToleranceConfig, FilterTuning, SensorTestConfig, resolve_r)
 from estimator_fmu.delay import MAX_LATENCY_STEPS, DelayedFusion
 from estimator_fmu.ftcekf import HANDOVER_REASONS, SENSOR_BITS, FTCEKF as FTCEKFCore
 from estimator_fmu.monitor import FAULT_TESTS
+from estimator_fmu.options import (AUG_PARAMS as _AUG_PARAMS, OPTIONS, PRESET_NAMES, SENSOR_PARAMS as _SENSOR_PARAMS,
+                                   SENSOR_WORDS, START_VALUES, preset_values)
 from estimator_fmu.states import BLOCKS
 
 _Q_CHOICES = tuple(Q_PRESETS) + ("custom",)
-#: upper bound on the detector window [samples] (its buffer is allocated at initialization)
-MAX_WINDOW = 100_000
-#: upper bound on history_s [s] (its buffers are allocated at the first step)
-MAX_HISTORY_S = 60.0
 #: upper bound on h / step_size_s (filter predictions in one doStep): a bound on the work per call
 MAX_PREDICTIONS_PER_STEP = 10_000
 _TUNING = FilterTuning()
@@ -59,56 +55,17 @@ _AUG_OUT = {
     "force_gain": (("force_gain_hat",), "1", "force gain k_F: every translational force per unit mass times "
                    "1 + k_F (true mass m / (1 + k_F))"),
 }
-#: FMU parameters of the augmented states: (switch, [(Q name, P0 name, unit, words, kind of process noise)])
-_AUG_PARAMS = (
-    ("gyro_bias_states", "gyro bias states b_g (a 15-state filter with the 12 of the paper)",
-     (("Q_gyro_bias", "P0_gyro_bias", "rad2/s2", "gyro bias", "random-walk"),)),
-    ("gyro_scale_states", "gyroscope scale-factor states k_g, z_gyro = (1 + k_g) W eta_dot + b_g",
-     (("Q_gyro_scale", "P0_gyro_scale", "1", "gyro scale factor", "random-walk"),)),
-    ("mag_bias_states", "magnetometer hard-iron offset states b_m",
-     (("Q_mag_bias", "P0_mag_bias", "uT2", "magnetometer offset", "random-walk"),)),
-    ("disturbance_states", "disturbance states: unmodelled angular (d_eta) and linear (d_xi) accelerations",
-     (("Q_dist_torque", "P0_dist_torque", "rad2/s4", "angular-acceleration disturbance", "random-walk"),
-      ("Q_dist_force", "P0_dist_force", "m2/s4", "acceleration disturbance", "random-walk"))),
-    ("drag_state", "a horizontal drag state c_d, xi_dot += -c_d (x_dot, y_dot, 0) (rotor drag)",
-     (("Q_drag", "P0_drag", "1/s2", "drag", "random-walk"),)),
-    ("wind_states", "horizontal wind states (w_x, w_y), on which the drag acts (needs process_rotor_drag_kd > 0)",
-     (("Q_wind", "P0_wind", "m2/s2", "wind", "random-walk"),)),
-    ("torque_gain_states", "torque-gain states k_tau, eta_ddot += k_tau (b1 u2, b2 u3, b3 u4) (the inertia's "
-     "error, learned with the gyro; CEKF2 takes CEKF1's when the gyro is declared failed; "
-     "torque_gain_all_terms: on every inverse-inertia term of eq. (1))",
-     (("Q_torque_gain", "P0_torque_gain", "1", "torque gain", "random-walk"),)),
-    ("gust_states", "first-order Gauss-Markov gust states (g_x, g_y), g_{k+1} = exp(-Ts / gust_state_tau_s) g_k "
-     "+ w_k, on top of the wind states (the drag sees w + g; needs wind_states)",
-     (("Q_gust", "P0_gust", "m2/s2", "gust", "Gauss-Markov driving-noise"),)),
-    ("force_gain_states", "a force-gain state k_F: every translational force per unit mass of eqs. (2), (4) "
-     "(thrust and drag) times 1 + k_F, the mass's error (both filters learn it from the GPS; not with drag_state)",
-     (("Q_force_gain", "P0_force_gain", "1", "force gain", "random-walk"),)),
-)
 _SIGMA_NAMES = tuple("sigma_" + n for n in STATE_NAMES)
 _DETECTOR = DetectorConfig()
 _FT = FaultToleranceConfig()
 _ST = SensorTestConfig()
 _FT_MODES = ("auto", "on", "off")
-#: sensor -> (unit of its reading, words) for the fault-tolerance variables
-_SENSOR_WORDS = {"mag": ("uT", "magnetometer"), "gyro": ("rad/s", "gyroscope"),
-                 "gps_pos": ("m", "GPS position"), "gps_vel": ("m/s", "GPS velocity")}
+_SENSOR_WORDS = SENSOR_WORDS
 _FT_OUT = {sn: (f"fault_{sn}", f"fault_stat_{sn}", f"fault_test_{sn}") for sn in MONITORED_SENSORS}
 _FT_OUT_NAMES = tuple(n for names in _FT_OUT.values() for n in names)   # the order of core.sensor_outputs()
 _TEST_TABLE = ", ".join(f"{i} = {n}" for i, n in enumerate(FAULT_TESTS))
 _HANDOVER_TABLE = ", ".join(f"{i} = {n}" for i, n in enumerate(HANDOVER_REASONS))
 _BITS_TABLE = ", ".join(f"{b} = {s}" for s, b in SENSOR_BITS.items())
-#: per-sensor test parameters of mag, gps_pos, gps_vel: (suffix, type, unit, description)
-_SENSOR_PARAMS = (
-    ("window", "integer", None, "NIS sliding window [samples of the sensor], >= 1"),
-    ("pfa_upper", "real", "1", "NIS upper-tail false-alarm probability per test, in (0, 0.5)"),
-    ("pfa_lower", "real", "1", "NIS lower-tail (variance collapse) false-alarm probability, [0, 0.5), 0 = off"),
-    ("stuck_count", "integer", None, "bit-identical consecutive readings on an axis that fail the test; "
-                                     "0 = off, else >= 2"),
-    ("persistence", "integer", None, "consecutive failing tests to declare the fault, >= 1"),
-    ("readmit_s", "real", "s", "re-admission after passing the test this long without a failure [s]; 0 = never"),
-)
-
 #: FMU variable of each configuration field whose name differs.
 _FIELD_TO_VARIABLE = {"mode": "detector_mode", "scenario": "mode", "lsb": "lsb_gyro_rad_s",
                       "calibration_spread": "nis_calibration_spread",
@@ -210,202 +167,33 @@ class FTCEKF(ProjectSlave):
                 self.real(name, "output", unit=unit,
                           description=f"estimated {words}{where} (active filter; 0 when its states are off)")
         # ------------------------------------------------------------ parameters
-        self.string("mode", "parameter", start="ftcekf",
-                    description="scenario: cekf1 (CEKF1 only, no switching) or ftcekf (switch to CEKF2)")
-        self.string("q_preset", "parameter", start="not_optimized",
-                    description="process noise: not_optimized or optimized (Table 5), or custom (Q1..Q4)")
-        for name, unit, desc in (("Q1", "rad2", "angles"), ("Q2", "rad2/s2", "angle rates"),
-                                 ("Q3", "m2", "position"), ("Q4", "m2/s2", "velocity")):
-            self.real(name, "parameter", unit=unit, min=0.0, start=getattr(_TUNING, name),
-                      description=f"process noise variance per step on the {desc} "
-                                  f"(used when q_preset = custom)")
-        self.string("r_preset", "parameter", start="auto",
-                    description="measurement noise: table5 (R of Table 5), matched (from the sensor profile "
-                                "noise_profile), custom (R1..R4), or auto: custom if any of R1..R4 is set, "
-                                "else table5 for noise_profile = paper and matched for the others")
-        self.string("noise_profile", "parameter", start="paper",
-                    description=f"sensor profile that r_preset = matched reads: {', '.join(NOISE_PROFILES)} "
-                                "(Sensors.fmu's profiles, docs/sensors.md)")
-        for name, unit, desc in (("R1", "uT2", "magnetometer"), ("R2", "rad2/s2", "gyroscope"),
-                                 ("R3", "m2", "GPS position"), ("R4", "m2/s2", "GPS velocity")):
-            self.real(name, "parameter", unit=unit, min=0.0, start=getattr(_TUNING, name),
-                      description=f"{desc} measurement noise variance per axis (used when r_preset = "
-                                  f"custom, or auto with an Ri set; start: Table 5), > 0")
-        self.real("P0", "parameter", min=0.0, start=_TUNING.P0,
-                  description="initial covariance P0 * I(12) (variance in each state's unit squared), > 0")
-        self.real("bias_learning_start_s", "parameter", unit="s", min=0.0, start=_TUNING.bias_learning_start_s,
-                  description="the bias, scale-factor, wind and torque-gain states (gyro_bias_states, "
-                              "mag_bias_states, gyro_scale_states, wind_states, torque_gain_states) take no "
-                              "correction before this time [s]: the "
-                              "attitude converges from X0 first")
-        self.real("Q2_cekf2", "parameter", unit="rad2/s2", min=0.0, start=_TUNING.Q2_cekf2,
-                  description="CEKF2's process noise variance per step on the angle rates from Q2_cekf2_from_s "
-                              "on (0: Q2 throughout, the paper's); CEKF2 has no gyro, and a smaller value keeps "
-                              "its rates, and the heading about the Earth's field, on the model")
-        self.real("Q2_cekf2_from_s", "parameter", unit="s", min=0.0, start=_TUNING.Q2_cekf2_from_s,
-                  description="CEKF2 flies Q2 until this time [s], while it converges from X0, then Q2_cekf2")
-        self.real("torque_gain_lookback_s", "parameter", unit="s", min=0.0, start=_TUNING.torque_gain_lookback_s,
-                  description="CEKF2 takes CEKF1's torque-gain states (torque_gain_states) from this long before "
-                              "the gyro's declaration [s], before the faulty readings reached them")
-        self.boolean("torque_gain_all_terms", "parameter", start=False,
-                     description="the torque-gain states scale every term of eq. (1) divided by an inertia "
-                                 "(rotor friction a2 p^2, a5 q^2, a8 r^2 and gyroscopic a3, a6 terms as well as "
-                                 "b u), not only the torques b u")
-        self.real("gust_state_tau_s", "parameter", unit="s", min=0.0, start=_TUNING.gust_state_tau_s,
-                  description="correlation time of the gust states (gust_states) [s], > 0")
-        for name in PROCESS_AIRFRAME:
-            base = name[len("process_"):]
-            self.real(name, "parameter", unit=AIRFRAME_UNITS[base], min=0.0, start=getattr(_TUNING, name),
-                      description=f"the filters' process model (the plant's airframe code, in still air or in "
-                                  f"the wind of wind_states): {AIRFRAME_DESCRIPTIONS[base]}")
-        for switch, words, blocks in _AUG_PARAMS:
-            self.boolean(switch, "parameter", start=False,
-                         description=f"augment both filters with {words} (estimator_fmu.states); off in the paper")
-            for qn, pn, unit, what, kind in blocks:
-                self.real(qn, "parameter", unit=unit, min=0.0, start=getattr(_TUNING, qn),
-                          description=f"{what}: {kind} variance per filter period, >= 0 (with {switch})")
-                self.real(pn, "parameter", unit=unit, min=0.0, start=getattr(_TUNING, pn),
-                          description=f"{what}: initial variance (initial estimate 0), > 0 (with {switch})")
-        for i, (name, unit, desc) in enumerate(zip(STATE_NAMES, STATE_UNITS, STATE_DESCRIPTIONS)):
-            lim = 0.5 * math.pi if i < 2 else None
-            self.real(name + "0_hat", "parameter", unit=unit, start=X0_PAPER[i],
-                      min=-lim if lim else None, max=lim,
-                      description=f"initial estimate X0 of the {desc} (paper: psi -pi/3, others 0)")
-        self.string("gyro_model", "parameter", start=_TUNING.gyro_model,
-                    description="gyro measurement model: body (omega_B = W eta_dot) or euler (eq. 26)")
-        self.string("detector_mode", "parameter", start=_DETECTOR.mode,
-                    description="gyro fault detector: nis (chi-square NIS + stuck check) or paper (eqs. 45-48)")
-        self.real("pfa_upper", "parameter", unit="1", min=0.0, max=0.5, start=_DETECTOR.pfa_upper,
-                  description="NIS upper-tail false-alarm probability per test, in (0, 0.5)")
-        self.real("pfa_lower", "parameter", unit="1", min=0.0, max=0.5, start=_DETECTOR.pfa_lower,
-                  description="NIS lower-tail (variance collapse) false-alarm probability, [0, 0.5), 0 = off")
-        self.integer("window", "parameter", min=1, max=MAX_WINDOW, start=_DETECTOR.window,
-                     description=f"NIS sliding window length [samples], 1..{MAX_WINDOW}")
-        self.integer("persistence", "parameter", min=1, start=_DETECTOR.persistence,
-                     description="consecutive failing tests to declare the fault, >= 1")
-        self.real("arming_delay_s", "parameter", unit="s", min=0.0, start=_DETECTOR.arming_delay_s,
-                  description="no detector test before this time after the start, >= 0")
-        self.integer("stuck_count", "parameter", min=0, start=_DETECTOR.stuck_count,
-                     description="bit-identical consecutive gyro readings that fail the test; 0 = off, else >= 2")
-        # real sensors (estimator_fmu.calibration): quantization-aware stuck check, NIS calibration
-        for name, unit, what in (("lsb_gyro_rad_s", "rad/s", "gyro quantization step"),
-                                 ("noise_std_gyro_rad_s", "rad/s", "gyro white noise std per sample"),
-                                 ("lsb_mag_uT", "uT", "magnetometer quantization step"),
-                                 ("noise_std_mag_uT", "uT", "magnetometer white noise std per sample")):
-            self.real(name, "parameter", unit=unit, min=-1.0, start=-1.0,
-                      description=f"{what} for the quantization-aware stuck check; 0 = not quantized "
-                                  "(lsb), -1 = the noise_profile's figure (paper: not quantized)")
-        self.real("saturation_gyro_rad_s", "parameter", unit="rad/s", min=-1.0, start=-1.0,
-                  description="the gyro's range: a reading at or beyond it is clipped, not a rate (the filters "
-                              "do not fuse that axis; the stuck check knows the clip value); 0 = none, "
-                              "-1 = the noise_profile's figure (paper: none)")
-        self.real("stuck_pfa", "parameter", unit="1", min=0.0, max=0.5, start=_DETECTOR.stuck_pfa,
-                  description="per-sample false-alarm probability of the stuck check of a quantized sensor, "
-                              "in (0, 0.5): it sets the run of identical codes that fails the test")
-        self.real("nis_calibration_s", "parameter", unit="s", min=-1.0, start=-1.0,
-                  description="NIS tests calibrated over this long after arming_delay_s (their thresholds "
-                              "fitted to the measured NIS mean, spread and correlation); 0 = off (plain "
-                              "chi-square); -1 = auto: 0 for noise_profile = paper, "
-                              f"{PROFILE_CALIBRATION_S:g} s for the other profiles")
-        self.real("nis_gross_factor", "parameter", unit="1", min=0.0, start=0.0,
-                  description="a magnetometer or GPS reading whose NIS exceeds this many times its test's "
-                              "one-sample threshold, or that is not finite, is declared at once, without the "
-                              "persistence (a gross error the filters would otherwise fuse for persistence "
-                              "readings); 0 = off, else > 1")
-        self.boolean("nis_calibration_spread", "parameter", start=False,
-                     description="with a NIS calibration: also fit the thresholds to the measured spread of "
-                                 "the window sums (bursts the lag-1 correlation misses); false = the lag-1 "
-                                 "model alone")
-        self.real("rho", "parameter", unit="1", min=0.0, start=_DETECTOR.rho,
-                  description="penalty rho of eq. 46 (paper mode), > 0")
-        self.real("mu", "parameter", unit="1", min=0.0, start=_DETECTOR.mu,
-                  description="threshold mu of eq. 48 (paper mode), > 0")
-        self.string("paper_w_source", "parameter", start=_DETECTOR.paper_w_source,
-                    description="w in eq. 46 (paper mode): measurement (gyro reading) or predicted (h_gyro(X_bar))")
-        self.string("fault_tolerance", "parameter", start="auto",
-                    description="every-sensor monitoring, exclusion and recovery: auto (on in detector_mode nis, "
-                                "off in paper: the paper's gyro-only scheme), on, off")
-        for sn in MONITORED_SENSORS:
-            self.boolean(f"monitor_{sn}", "parameter", start=True,
-                         description=f"monitor the {_SENSOR_WORDS[sn][1]} (declare, exclude, re-admit)"
-                                     + (" with the gyro detector above" if sn == "gyro" else ""))
-        self.real("readmit_gyro_s", "parameter", unit="s", min=0.0, start=_FT.gyro_readmit_s,
-                  description="a declared gyro is re-admitted after passing its test against CEKF2 this long "
-                              "[s]; 0 = latched (the paper)")
-        for sn in ("mag", "gps_pos", "gps_vel"):
-            words = _SENSOR_WORDS[sn][1]
-            for suffix, kind, unit, desc in _SENSOR_PARAMS:
-                name = f"{suffix}_{sn}" if suffix != "readmit_s" else f"readmit_{sn}_s"
-                start = getattr(_ST, suffix)
-                if suffix == "window":
-                    self.integer(name, "parameter", min=1, max=MAX_WINDOW, start=start,
-                                 description=f"{words} test: {desc[:-6]}, 1..{MAX_WINDOW}")
-                elif kind == "integer":
-                    self.integer(name, "parameter", min=0, start=start, description=f"{words} test: {desc}")
-                else:
-                    self.real(name, "parameter", unit=unit, min=0.0, start=start, description=f"{words} test: {desc}")
-        for name, what in (("latency_imu_steps", "magnetometer and gyroscope readings"),
-                           ("latency_gps_steps", "GPS readings")):
-            self.integer(name, "parameter", min=0, max=MAX_LATENCY_STEPS, start=0,
-                         description=f"latency of the {what} [filter periods]: a reading arriving at t was valid "
-                                     "at t - latency x step_size_s and is fused at that time, the filter running "
-                                     "on a horizon delayed by the larger latency and its estimate propagated to "
-                                     "t on the model (estimator_fmu.delay); 0 and 0 = undelayed fusion. A host "
-                                     "that steps every FMU at once (Jacobi) delivers readings one period late: 1")
-        self.boolean("output_correction", "parameter", start=False,
-                     description="with latency_gps_steps > latency_imu_steps: the magnetometer and gyro readings "
-                                 "ahead of the delayed horizon also correct the output as it is propagated to t "
-                                 "(the active filter's last gain without GPS, fixed), while the gyro is used (not "
-                                 "after its declaration); false = the output is the horizon estimate propagated on "
-                                 "the model")
-        self.boolean("keep_last_attitude", "parameter", start=_FT.keep_last_attitude,
-                     description="once the gyro is declared, a windowed test does not exclude a magnetometer "
-                                 "that still reads an Earth-strength field (the last attitude sensor); a dead "
-                                 "one is excluded as before")
-        self.boolean("handover_state", "parameter", start=_FT.handover_state,
-                     description="when the gyro is declared failed, CEKF2 restarts from CEKF1's stored state "
-                                 "from before the faulty readings (torque_gain_lookback_s old) and replays the "
-                                 "magnetometer and GPS readings since then; off: the paper's switch to the "
-                                 "warm CEKF2")
-        self.boolean("track_torque_gain", "parameter", start=_FT.track_torque_gain,
-                     description="before any declaration of the gyro, CEKF2 takes CEKF1's torque gains "
-                                 "(torque_gain_states) from a snapshot torque_gain_lookback_s old at every "
-                                 "snapshot, flown as known; off: CEKF2 flies the nominal inertia until the "
-                                 "hand-over")
-        self.boolean("gyro_onset_lookback", "parameter", start=_FT.gyro_onset_lookback,
-                     description="the look-back snapshot of handover_state and track_torque_gain is also no "
-                                 "newer than the last step at which the gyro's window mean of NIS was at its "
-                                 "healthy mean (a soft gyro fault declared seconds after its onset); none that "
-                                 "old in the history: CEKF2 keeps its own state; off: torque_gain_lookback_s alone")
-        self.real("history_s", "parameter", unit="s", min=0.0, max=MAX_HISTORY_S, start=_FT.history_s,
-                  description=f"readings and filter states kept for rollback and replay on an exclusion [s], "
-                              f"in (0, {MAX_HISTORY_S:g}]")
-        self.real("dr_q3", "parameter", unit="m2", min=0.0, start=_FT.dr_q3,
-                  description="dead reckoning: position process noise variance per step added to Q3 while GPS "
-                              "position is excluded")
-        self.real("dr_q4", "parameter", unit="m2/s2", min=0.0, start=_FT.dr_q4,
-                  description="dead reckoning: velocity process noise variance per step added to Q4 while GPS "
-                              "position and velocity are excluded")
-        self.real("step_size_s", "parameter", unit="s", min=0.0, start=0.01,
-                  description="filter period Ts; the communication step must be an integer multiple of it")
-        self.real("m", "parameter", unit="kg", min=0.0, start=TABLE4.m,
-                  description="mass in the filter's process model (Table 4; change for mismatch studies)")
-        self.real("Ix", "parameter", unit="kg.m2", min=0.0, start=TABLE4.Ix,
-                  description="inertia about body x in the filter's model")
-        self.real("Iy", "parameter", unit="kg.m2", min=0.0, start=TABLE4.Iy,
-                  description="inertia about body y in the filter's model")
-        self.real("Iz", "parameter", unit="kg.m2", min=0.0, start=TABLE4.Iz,
-                  description="inertia about body z in the filter's model")
-        self.real("drag", "parameter", unit="1", min=0.0, start=1.0,
-                  description="factor on all Table 4 friction/drag coefficients (Kfa*, Kfd*) in the "
-                              "filter's model; 1 = Table 4")
+        # every parameter from the option schema, in its order (estimator_fmu.options)
+        for opt in OPTIONS:
+            getattr(self, opt.kind)(opt.name, "parameter", **opt.fmi_kwargs())
         self.core: FTCEKFCore | None = None
         self._aug_names: list[str] = []
         self._logged: set[str] = set()
         self._t_origin_s: float | None = None
+        #: the parameters the preset moved at the last initialization (name -> value)
+        self.preset_changes: dict = {}
 
     # ------------------------------------------------------------------ build
+    def _apply_preset(self) -> None:
+        """Give every parameter left at its start value its ``preset`` entry (estimator_fmu.options):
+        the FMU's variables then read back the values the estimator flies."""
+        if self.preset not in PRESET_NAMES:
+            raise SlaveError(f"preset = {self.preset!r}: must be one of {', '.join(PRESET_NAMES)}")
+        given = {n: getattr(self, n) for n in START_VALUES}
+        changes, notes = preset_values(self.preset, given)
+        self.__dict__.update(changes)
+        self.preset_changes = dict(changes)
+        for note in notes:
+            if note not in self._logged:
+                self._logged.add(note)
+                self.log_warning(note)
+
     def _build(self) -> FTCEKFCore:
+        self._apply_preset()
         # before the core allocates the window and history buffers
         check_declared(self, ("window", "window_mag", "window_gps_pos", "window_gps_vel", "history_s",
                               "latency_imu_steps", "latency_gps_steps"))
@@ -525,9 +313,9 @@ class FTCEKF(ProjectSlave):
             raise SlaveError(f"{var}: {str(exc).split(': ', 1)[1]}") from exc
 
     def on_initialize(self) -> None:
+        self._logged = set()
         self.core = self._build()
         self._aug_names = self.core.layout.state_names({b: v[0] for b, v in _AUG_OUT.items()})
-        self._logged = set()
         self._t_origin_s = None
         self._publish()
 
@@ -592,6 +380,13 @@ class FTCEKF(ProjectSlave):
         return True
 
     # ------------------------------------------------------------------ state
+    def _set_fmu_state(self, state: dict) -> None:
+        # a state saved by a version without the preset parameter (0.1.0, main 0070013) flew the
+        # start values: it is restored as preset = paper, not as today's auto (= robust)
+        if "preset" not in state.get("variables", {"preset": None}):
+            state = {**state, "variables": {**state["variables"], "preset": "paper"}}
+        super()._set_fmu_state(state)
+
     def get_internal_state(self) -> dict:
         return {"core": self.core.get_state(), "logged": sorted(self._logged),
                 "t_origin_s": self._t_origin_s}
