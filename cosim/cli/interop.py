@@ -53,12 +53,15 @@ def export_ssp_cmd(scenario, out_file, fmu_dir, stop_time, seed, tuned):
               help="ftcekf: switch to CEKF2 on a gyro fault; cekf1: CEKF1 only.")
 @click.option("--q-preset", type=click.Choice(_Q_PRESETS), default="not_optimized", show_default=True,
               help="Process noise Q of Table 5.")
+@click.option("--preset", type=click.Choice(("robust", "paper", "auto")), default="robust", show_default=True,
+              help="Estimator preset (docs/estimator-fmu.md): robust for a log of a real or foreign vehicle, "
+                   "paper for the paper's scheme; --set and --params values override its entries.")
 @click.option("--set", "assignments", multiple=True, metavar="NAME=VALUE",
               help="Any other FTCEKF.fmu parameter (repeatable), e.g. --set detector_mode=paper.")
 @click.option("--quiet", is_flag=True, help="Do not print the FMU's warnings.")
 @click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
               help="Parameter file written by `ftcekf calibrate` (its [parameters.FTCEKF], before --set).")
-def estimate(log_file, out_file, fmu_dir, mode, q_preset, assignments, quiet, params_file):
+def estimate(log_file, out_file, fmu_dir, mode, q_preset, preset, assignments, quiet, params_file):
     """Feed a recorded sensor LOG.csv through FTCEKF.fmu alone; write the estimates,
     standard deviations, fault flag and active mode per sample (docs/estimator-fmu.md)."""
     from cosim.fmi.build import build_all
@@ -66,7 +69,7 @@ def estimate(log_file, out_file, fmu_dir, mode, q_preset, assignments, quiet, pa
     from cosim.studies.estimate import estimate_to_file, parse_assignments, scan_sensor_log
     check_writable_dir(Path(out_file).parent)     # before reading the log
     log = scan_sensor_log(log_file)                # validated in one pass, read again while estimating
-    params = {"mode": mode, "q_preset": q_preset}
+    params = {"mode": mode, "q_preset": q_preset, "preset": preset}
     from cosim.flight.params_file import estimator_params
     params.update(estimator_params(params_file))
     params.update(parse_assignments(assignments))

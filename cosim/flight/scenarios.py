@@ -14,6 +14,9 @@ A scenario is a built-in name (``paper-s1``, ``paper-s2``, ...) or a TOML file::
     r_preset = "auto"            # "auto" | "table5" | "matched" | "custom" (R1..R4 in [parameters.FTCEKF]);
                                  # auto: custom if R1..R4 are set, table5 for "paper", matched otherwise
     detector_mode = "nis"        # "nis" | "paper"
+    estimator_preset = "auto"    # "auto" | "paper" | "robust" (FTCEKF.fmu's preset; auto: paper on
+                                 # the paper noise profile and plant, robust everywhere else)
+    airframe = "off"             # the true plant: "off" (eqs. 1-4) | "recommended" (docs/airframe.md)
     [fault]
     sensor = "gyro"              # "gyro" | "mag" | "gps_pos" | "gps_vel" | "gps" | "none"
     mode = "zero"                # see sensors_fmu.faults
@@ -50,8 +53,10 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from estimator_fmu.config import Q_PRESETS
+from estimator_fmu.config import PROCESS_AIRFRAME, Q_PRESETS
 from estimator_fmu.delay import JACOBI_LATENCY_STEPS
+from estimator_fmu.options import PRESET_NAMES, gps_latency_steps, preset_overrides
+from plant_fmu.airframe import NO_AIRFRAME, RECOMMENDED
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -127,6 +132,13 @@ class Scenario:
     r_preset: str = "auto"            # estimator_fmu.config.resolve_r
     detector_mode: str = "nis"
     algorithm: str = "gauss-seidel"
+    #: FTCEKF.fmu's named setting (estimator_fmu.options): "auto" = "paper" on the paper noise
+    #: profile and plant (the paper's scenarios), "robust" everywhere else
+    estimator_preset: str = "auto"
+    #: the true plant's airframe effects (docs/airframe.md): "off" or "recommended".  The vehicle
+    #: is then known: with the robust preset the estimator's process model takes its coefficients
+    #: (process_*), and the SMC knows its motor lag, unless [parameters] sets them
+    airframe: str = "off"
     fault: FaultConfig = FaultConfig()
     extra_faults: tuple = ()          # more FaultConfig after ``fault`` ([[fault]] tables)
     parameters: dict = field(default_factory=dict)
@@ -153,6 +165,8 @@ class Scenario:
             "r_preset": ("auto", "table5", "matched", "custom"),
             "detector_mode": ("nis", "paper"),
             "algorithm": ("gauss-seidel", "jacobi"),
+            "estimator_preset": PRESET_NAMES,
+            "airframe": ("off", "recommended"),
         }
         for key, allowed in choices.items():
             v = getattr(self, key)
@@ -180,6 +194,26 @@ class Scenario:
             if not (isinstance(f.time_s, (int, float)) and math.isfinite(f.time_s) and f.time_s >= 0):
                 raise ScenarioError(f"scenario {self.name!r}: {where}.time_s = {f.time_s!r}, must be >= 0")
         return self
+
+    @property
+    def resolved_estimator_preset(self) -> str:
+        """``estimator_preset`` with auto decided: paper on the paper noise profile and plant, robust
+        otherwise."""
+        if self.estimator_preset != "auto":
+            return self.estimator_preset
+        return "paper" if self.noise_profile == "paper" and self.airframe == "off" else "robust"
+
+    def airframe_values(self) -> dict[str, float]:
+        """The true plant's airframe coefficients (Quadrotor.fmu's parameters; {} for "off")."""
+        if self.airframe == "off":
+            return {}
+        from dataclasses import asdict
+        return {k: float(v) for k, v in asdict(replace(NO_AIRFRAME, **RECOMMENDED)).items()}
+
+    def preset_overrides(self) -> dict[str, Any]:
+        """FTCEKF parameters this scenario flies at a value other than its preset's (the
+        preset and the vehicle and sensor context it derives from left out)."""
+        return preset_overrides(self.resolved_estimator_preset, self.fmu_parameters()["FTCEKF"])
 
     def fmu_parameters(self) -> dict[str, dict[str, Any]]:
         """FMU parameters per instance (the .ssv content)."""
@@ -210,6 +244,21 @@ class Scenario:
             },
             "SMC": {"trajectory": self.trajectory, "step_size_s": float(self.step_size_s)},
         }
+        est = p["FTCEKF"]
+        preset = self.resolved_estimator_preset
+        est["preset"] = preset
+        if self.q_preset == "not_optimized" and preset == "robust":
+            del est["q_preset"]             # the start value: the robust preset's Q (q_preset custom) applies
+        if preset == "robust" and self.algorithm == "jacobi":
+            # the receiver's own latency on top of the co-simulation's period (the preset's derivation)
+            est["latency_gps_steps"] = JACOBI_LATENCY_STEPS + gps_latency_steps(self.noise_profile, self.step_size_s)
+        af = self.airframe_values()
+        if af:
+            p["Quadrotor"].update(af)
+            if preset == "robust":          # the vehicle is known: the process model takes its coefficients
+                est.update({n: af[n[len("process_"):]] for n in PROCESS_AIRFRAME})
+            if af["tau_motor_s"] > 0.0:     # the lag-aware SMC (SMCConfig.motor_lag_s)
+                p["SMC"]["motor_lag"] = af["tau_motor_s"]
         for inst, values in self.parameters.items():
             if inst not in p:
                 raise ScenarioError(f"scenario {self.name!r}: [parameters.{inst}]: no FMU instance "

@@ -53,6 +53,8 @@ from typing import Any, Optional
 
 import numpy as np
 
+from cosim.studies.campaign.presets import (DEFAULT_PRESET, PRESET_KEY, canonical_key, check_preset, preset_fill,
+                                           resolve_campaign_preset)
 from cosim.studies.campaign.params import (PARAM_FIELDS, RunParams, SpecError, check_value, make_params,
                                            param_kind, params_hash)
 
@@ -124,6 +126,8 @@ class RunSpec:
     cell_label: str
     params: RunParams
     case_label: str = ""
+    #: the estimator preset the spec named for this run (its entries are in ``params``)
+    estimator_preset: str = "paper"
 
     def params_hash(self) -> str:
         return params_hash(self.params)
@@ -182,8 +186,15 @@ class CampaignSpec:
                 drawn[k] = check_value(k, dist.draw(rng), f"campaign {self.name!r} draw {d}: random.{k}")
             for c, cell in enumerate(cells):
                 values = {**drawn, **self.fixed, **cell}
-                p = make_params(values, f"campaign {self.name!r} draw {d} cell {c}")
-                out.append(RunSpec(f"d{d:05d}-c{c:03d}", d, c, labels[c], p, case_labels[c]))
+                where = f"campaign {self.name!r} draw {d} cell {c}"
+                preset = values.pop(PRESET_KEY, DEFAULT_PRESET)
+                try:
+                    values.update(preset_fill(preset, values))
+                except ValueError as exc:
+                    raise SpecError(f"{where}: {exc}") from None
+                p = make_params(values, where)
+                out.append(RunSpec(f"d{d:05d}-c{c:03d}", d, c, labels[c], p, case_labels[c],
+                                   resolve_campaign_preset(preset, values)))
         return out
 
 
@@ -228,16 +239,21 @@ def parse_spec(raw: dict, where: str = "campaign spec") -> CampaignSpec:
             raise SpecError(f"{where}: key {key!r} is in both [{seen[key]}] and [{section}]")
         seen[key] = section
 
+    def check(k, v, w):
+        return check_preset(v, w) if k == PRESET_KEY else check_value(k, v, w)
+
     fixed = {}
     for k, v in raw.get("fixed", {}).items():
+        k = canonical_key(k, f"{where}: fixed")
         claim(k, "fixed")
-        fixed[k] = check_value(k, v, f"{where}: fixed")
+        fixed[k] = check(k, v, f"{where}: fixed")
     grid = {}
     for k, v in raw.get("grid", {}).items():
+        k = canonical_key(k, f"{where}: grid")
         claim(k, "grid")
         if not isinstance(v, list) or not v:
             raise SpecError(f"{where}: grid.{k} must be a non-empty list of values")
-        vals = tuple(check_value(k, x, f"{where}: grid.{k}") for x in v)
+        vals = tuple(check(k, x, f"{where}: grid.{k}") for x in v)
         if len(set(vals)) != len(vals):
             raise SpecError(f"{where}: grid.{k} has repeated values")
         grid[k] = vals
@@ -252,15 +268,17 @@ def parse_spec(raw: dict, where: str = "campaign spec") -> CampaignSpec:
             raise SpecError(f"{where}: case[{j}].label {label!r} is used twice")
         vals = {}
         for k, v in c.items():
+            k = canonical_key(k, f"{where}: case[{j}]")
             if k in seen and seen[k] != "case":
                 raise SpecError(f"{where}: key {k!r} is in both [{seen[k]}] and case[{j}]")
-            vals[k] = check_value(k, v, f"{where}: case[{j}] ({label})")
+            vals[k] = check(k, v, f"{where}: case[{j}] ({label})")
             case_keys.add(k)
         cases.append((label, vals))
     for k in case_keys:
         seen[k] = "case"
     rnd = {}
     for k, v in raw.get("random", {}).items():
+        k = canonical_key(k, f"{where}: random")
         claim(k, "random")
         if k not in PARAM_FIELDS:
             raise SpecError(f"{where}: random: unknown key {k!r}; allowed: {', '.join(PARAM_FIELDS)}")

@@ -1,0 +1,200 @@
+"""The estimator presets on the scenario and campaign paths.
+
+* A scenario's estimator_preset reaches FTCEKF.fmu (auto: paper on the paper profile and plant,
+  robust otherwise); with a known airframe the robust estimator takes its coefficients and the
+  SMC its motor lag; the Jacobi latency carries the receiver's own on top.
+* The robust preset is spec 104's configuration: 104's [fixed] without its estimator keys plus
+  estimator_preset = "robust" expands to the very same runs (same parameters, same hashes), and
+  the FMU path builds the same estimator as 104's runs.
+* Every robust entry reaches the campaign (a test that fails when one is dropped).
+* The schema's names are campaign keys; the old spellings still read, with a note.
+"""
+from __future__ import annotations
+
+import copy
+import io
+import sys
+from pathlib import Path
+
+import pytest
+
+from cosim.flight.scenarios import ScenarioError, load_scenario
+from cosim.studies.campaign.params import SpecError
+from cosim.studies.campaign.presets import canonical_key, covered_fmu_entries, preset_fill
+from cosim.studies.campaign.spec import load_spec, parse_spec
+from estimator_fmu.delay import JACOBI_LATENCY_STEPS
+from estimator_fmu.options import ROBUST_FIXED
+from estimator_fmu.slave import FTCEKF
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+REPO = Path(__file__).resolve().parents[1]
+SPEC_104 = """
+[campaign]
+name = "realistic-nominal-gross-onset"
+runs = 20
+seed = 66
+[fixed]
+noise = "realistic"
+airframe = "recommended"
+duration_s = 200.0
+fault_mode = "none"
+fault_tolerance = "on"
+keep_last_attitude = true
+Q3 = 1e-5
+Q4 = 1e-4
+gyro_bias_states = true
+mag_bias_states = true
+estimator_airframe = "nominal"
+gyro_scale_states = false
+torque_gain_states = true
+torque_gain_all_terms = true
+gust_states = true
+force_gain_states = true
+handover_state = true
+latency_gps_steps = 10
+smc_motor_lag_s = -1.0
+nis_calibration_spread = true
+track_torque_gain = true
+ft_gross_factor = 10.0
+gyro_onset_lookback = true
+wind_states = true
+ft_window_gps_pos = 1
+bias_learning_start_s = 1.0
+Q2_cekf2 = 6.72e-9
+[grid]
+trajectory = ["helix", "hover", "figure8"]
+[random]
+helix_radius_m = {uniform = [1.0, 3.0]}
+helix_omega_rad_s = {uniform = [0.6283, 1.2566]}
+helix_climb_m_s = {uniform = [0.5, 1.5]}
+helix_phase_rad = {uniform = [0.0, 6.2832]}
+"""
+#: what spec 104 states besides the estimator: the sensors, the vehicle, the flight
+_NOT_ESTIMATOR = ("noise", "airframe", "duration_s", "fault_mode")
+
+
+def _robust_104() -> dict:
+    raw = tomllib.loads(SPEC_104)
+    new = copy.deepcopy(raw)
+    new["fixed"] = {k: v for k, v in raw["fixed"].items() if k in _NOT_ESTIMATOR}
+    new["fixed"]["estimator_preset"] = "robust"
+    return new
+
+
+def make(**params) -> FTCEKF:
+    s = FTCEKF(instance_name="est")
+    for k, v in params.items():
+        setattr(s, k, v)
+    s.setup_experiment(start_time=0.0)
+    s.enter_initialization_mode()
+    s.exit_initialization_mode()
+    return s
+
+
+def fingerprint(s: FTCEKF) -> str:
+    core = s.core
+    inner = getattr(core, "core", core)
+    return repr([inner.tuning, inner.detector.config, inner.fault_tolerance, inner.params, inner.scenario,
+                 inner.noise_profile, type(core).__name__,
+                 tuple(getattr(core, n, None) for n in ("latency_imu_steps", "latency_gps_steps",
+                                                        "output_correction"))])
+
+
+# ------------------------------------------------------------------ campaigns
+def test_robust_preset_is_spec_104_run_for_run():
+    old = parse_spec(tomllib.loads(SPEC_104), "104").expand(20)
+    new = parse_spec(_robust_104(), "104 robust").expand(20)
+    assert [r.params for r in new] == [r.params for r in old]
+    assert [r.params_hash() for r in new] == [r.params_hash() for r in old]
+    assert {r.estimator_preset for r in new} == {"robust"} and {r.estimator_preset for r in old} == {"paper"}
+
+
+def test_every_robust_entry_reaches_the_campaign():
+    assert covered_fmu_entries() == set(ROBUST_FIXED), \
+        "an entry of the robust preset has no campaign key (cosim/studies/campaign/presets.py)"
+    fill = preset_fill("robust", {"noise": "realistic", "airframe": "recommended"})
+    for key in ("fault_tolerance", "keep_last_attitude", "Q3", "Q4", "gyro_bias_states", "ft_gross_factor",
+                "ft_window_gps_pos", "latency_gps_steps", "estimator_airframe", "wind_states", "gust_states",
+                "smc_motor_lag_s"):
+        assert key in fill, key
+
+
+def test_robust_fills_only_what_the_spec_leaves_and_derives_the_rest():
+    fill = preset_fill("robust", {"noise": "realistic", "ft_gross_factor": 0.0, "Q1": 1e-9})
+    assert "ft_gross_factor" not in fill and "Q3" not in fill       # set / the Q group chosen by the spec
+    assert fill["latency_gps_steps"] == 10 and "wind_states" not in fill   # no airframe: no drag, no wind states
+    paper_profile = preset_fill("robust", {"noise": "paper"})
+    assert paper_profile["nis_calibration_s"] == ROBUST_FIXED["nis_calibration_s"]
+    assert "latency_gps_steps" not in paper_profile
+    assert preset_fill("paper", {"noise": "realistic"}) == {}
+    assert preset_fill("auto", {"noise": "paper"}) == {}
+    assert preset_fill("auto", {"noise": "realistic"}) == preset_fill("robust", {"noise": "realistic"})
+
+
+def test_a_bad_preset_names_the_key():
+    raw = _robust_104()
+    raw["fixed"]["estimator_preset"] = "fast"
+    with pytest.raises(SpecError, match="estimator_preset = 'fast', allowed: auto, paper, robust"):
+        parse_spec(raw, "spec x")
+
+
+def test_schema_names_are_keys_and_old_spellings_read_with_a_note():
+    note = io.StringIO()
+    assert canonical_key("nis_gross_factor", "w", note) == "ft_gross_factor"
+    assert canonical_key("ft_gross_factor", "spec x: fixed", note) == "ft_gross_factor"
+    assert note.getvalue() == "spec x: fixed: key 'ft_gross_factor' is now 'nis_gross_factor' (read as it)\n"
+    raw = tomllib.loads(SPEC_104)
+    raw["fixed"]["nis_gross_factor"] = raw["fixed"].pop("ft_gross_factor")
+    raw["fixed"]["window_gps_pos"] = raw["fixed"].pop("ft_window_gps_pos")
+    assert [r.params for r in parse_spec(raw).expand(2)] == [r.params for r in parse_spec(tomllib.loads(SPEC_104)).expand(2)]
+
+
+# ------------------------------------------------------------------ scenarios
+def test_scenario_preset_reaches_the_fmu():
+    assert load_scenario("paper-s2").fmu_parameters()["FTCEKF"]["preset"] == "paper"
+    realistic = load_scenario("paper-s2", {"noise_profile": "realistic"})
+    assert realistic.resolved_estimator_preset == "robust"
+    assert realistic.fmu_parameters()["FTCEKF"]["preset"] == "robust"
+    forced = load_scenario("paper-s2", {"noise_profile": "realistic", "estimator_preset": "paper"})
+    assert forced.fmu_parameters()["FTCEKF"]["preset"] == "paper"
+    with pytest.raises(ScenarioError, match="estimator_preset = 'x', allowed: auto, paper, robust"):
+        load_scenario("paper-s2", {"estimator_preset": "x"})
+
+
+def test_scenario_airframe_is_known_to_the_robust_estimator_and_the_smc():
+    s = load_scenario("paper-s2", {"noise_profile": "realistic", "airframe": "recommended"})
+    p = s.fmu_parameters()
+    assert p["Quadrotor"]["rotor_drag_kd"] == 1.19e-4 and p["SMC"]["motor_lag"] == 0.02
+    assert p["FTCEKF"]["process_rotor_drag_kd"] == 1.19e-4
+    est = make(**p["FTCEKF"])
+    assert est.core.core.tuning.wind_states and est.core.latency_gps_steps == 10
+    assert s.preset_overrides() == {}
+    paper = load_scenario("paper-s2", {"airframe": "recommended", "estimator_preset": "paper"}).fmu_parameters()
+    assert "process_rotor_drag_kd" not in paper["FTCEKF"]          # the paper's model, as asked
+
+
+def test_scenario_robust_estimator_is_spec_104s():
+    run = parse_spec(tomllib.loads(SPEC_104)).expand(1)[0]
+    a = run.params.scenario().fmu_parameters()["FTCEKF"]
+    b = load_scenario("paper-s2", {"noise_profile": "realistic", "airframe": "recommended"}).fmu_parameters()["FTCEKF"]
+    assert fingerprint(make(**{**a, "preset": "paper"})) == fingerprint(make(**b))
+
+
+def test_jacobi_robust_latency_is_the_receivers_plus_one_period():
+    s = load_scenario("paper-s2", {"noise_profile": "realistic", "algorithm": "jacobi"})
+    est = s.fmu_parameters()["FTCEKF"]
+    j = JACOBI_LATENCY_STEPS
+    assert (est["latency_imu_steps"], est["latency_gps_steps"]) == (j, j + 10)
+    paper = load_scenario("paper-s2", {"algorithm": "jacobi"}).fmu_parameters()["FTCEKF"]
+    assert (paper["latency_imu_steps"], paper["latency_gps_steps"]) == (j, j)
+
+
+def test_scenario_lists_what_differs_from_its_preset():
+    s = load_scenario("paper-s2", {"noise_profile": "realistic",
+                                   "parameters": {"FTCEKF": {"window_gps_pos": 3, "noise_profile": "realistic"}}})
+    assert s.preset_overrides() == {"window_gps_pos": 3}
+    assert load_scenario("cekf2-rate-s2").preset_overrides() == {"Q2_cekf2": 6.72e-9}
