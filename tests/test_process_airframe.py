@@ -251,8 +251,9 @@ def test_wind_states_find_a_steady_wind():
     assert np.all(err[True] < 0.5 * err[False]), err
 
 
-#: draw 105 of campaign 69 (examples/campaigns/69_realistic_nominal_1000_airframe_model.toml), the
-#: figure-8 on which the recommended filter declared a healthy gyro at 47.5 s, cut to 20 s
+#: draw 105 of campaign 69 (examples/campaigns/69_realistic_nominal_1000_airframe_model.toml, removed
+#: from the tree after commit 0070013: git keeps it), the figure-8 on which the recommended filter
+#: declared a healthy gyro at 47.5 s, cut to 20 s
 DRAW_105 = {"seed": 1364946378, "noise": "realistic", "trajectory": "figure8", "helix_radius_m": 1.6051568506307488,
             "helix_omega_rad_s": 0.6592418568686348, "helix_climb_m_s": 0.8660099647661758,
             "helix_phase_rad": 2.7254870684889165, "airframe": "recommended", "estimator_airframe": "nominal",

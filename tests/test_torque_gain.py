@@ -304,7 +304,7 @@ def test_cekf2_tracks_cekf1s_torque_gains_before_the_gyro_fails(monkeypatch):
 
 
 def test_onset_lookback_keeps_cekf2_off_a_drifting_gyro(monkeypatch):
-    """gyro_onset_lookback: a gyro drift (0.02 rad/s^2, 50_sensor_failures' figure) is declared by
+    """gyro_onset_lookback: a gyro drift (0.02 rad/s^2, paper_sensor_failures.toml's figure) is declared by
     the window NIS seconds after its onset.  With the plain look-back (0.5 s) CEKF2 restarts from
     a CEKF1 that has fused the drifting readings all that time; with the onset-aware one no
     snapshot is newer than the last step with the gyro's NIS at its healthy mean, none of the 2 s
