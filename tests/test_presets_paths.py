@@ -174,7 +174,7 @@ def test_scenario_airframe_is_known_to_the_robust_estimator_and_the_smc():
     assert est.core.core.tuning.wind_states and est.core.latency_gps_steps == 10
     assert s.preset_overrides() == {}
     paper = load_scenario("paper-s2", {"airframe": "recommended", "estimator_preset": "paper"}).fmu_parameters()
-    assert "process_rotor_drag_kd" not in paper["FTCEKF"]          # the paper's model, as asked
+    assert "process_rotor_drag_kd" not in paper["FTCEKF"] and "motor_lag" not in paper["SMC"]   # the paper's
 
 
 def test_scenario_robust_estimator_is_spec_104s():

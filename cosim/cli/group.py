@@ -128,6 +128,10 @@ def print_summary(s: dict, out_dir) -> None:
                f"{s.get('end_time_s')} s ({s['wall_time_s']:.2f} s wall) -> {out_dir}/results.csv")
     if not s["completed"]:
         click.echo(f"  end reason: {s['end_reason']}")
+    if s.get("estimator_preset"):
+        over = s.get("estimator_preset_overrides") or {}
+        click.echo(f"  estimator preset {s['estimator_preset']}"
+                   + (": " + ", ".join(f"{k} = {v!r}" for k, v in over.items()) if over else ""))
     for w, v in (s.get("rmse_deg") or {}).items():
         if v["roll"] is not None:
             click.echo(f"  RMSE {w:8s} roll {v['roll']:.3f}  pitch {v['pitch']:.3f}  "

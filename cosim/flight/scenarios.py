@@ -137,7 +137,7 @@ class Scenario:
     estimator_preset: str = "auto"
     #: the true plant's airframe effects (docs/airframe.md): "off" or "recommended".  The vehicle
     #: is then known: with the robust preset the estimator's process model takes its coefficients
-    #: (process_*), and the SMC knows its motor lag, unless [parameters] sets them
+    #: (process_*) and the SMC its motor lag, unless [parameters] sets them
     airframe: str = "off"
     fault: FaultConfig = FaultConfig()
     extra_faults: tuple = ()          # more FaultConfig after ``fault`` ([[fault]] tables)
@@ -255,10 +255,13 @@ class Scenario:
         af = self.airframe_values()
         if af:
             p["Quadrotor"].update(af)
-            if preset == "robust":          # the vehicle is known: the process model takes its coefficients
+            if preset == "robust":
+                # the vehicle is known: the process model takes its coefficients, and the SMC its
+                # motor lag (SMCConfig.motor_lag_s), the pair the campaigns flew; the lag-aware law
+                # on the paper's estimator, which does not model the lag, left the envelope at 0.12 s
                 est.update({n: af[n[len("process_"):]] for n in PROCESS_AIRFRAME})
-            if af["tau_motor_s"] > 0.0:     # the lag-aware SMC (SMCConfig.motor_lag_s)
-                p["SMC"]["motor_lag"] = af["tau_motor_s"]
+                if af["tau_motor_s"] > 0.0:
+                    p["SMC"]["motor_lag"] = af["tau_motor_s"]
         for inst, values in self.parameters.items():
             if inst not in p:
                 raise ScenarioError(f"scenario {self.name!r}: [parameters.{inst}]: no FMU instance "
