@@ -46,6 +46,9 @@ def flight_inputs(duration_s, faults=None, seed=3):
 
 
 def make_slave(start_time=0.0, **params) -> FTCEKF:
+    """The slave with ``params`` over the paper preset's start values (the presets have their own
+    tests, tests/test_options.py)."""
+    params.setdefault("preset", "paper")
     s = FTCEKF(instance_name="est")
     for k, v in params.items():
         setattr(s, k, v)

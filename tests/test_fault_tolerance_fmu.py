@@ -38,6 +38,9 @@ class Estimator:
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(d),
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName="FTCEKF")
         self.fmu.instantiate()
+        # the core of these tests flies the start values: the paper preset (FTCEKF.fmu's own
+        # default, auto, is robust: tests/test_options.py)
+        self.fmu.setString([self.vr["preset"]], ["paper"])
         if initialize:
             self.fmu.setupExperiment(startTime=0.0)
             self.fmu.enterInitializationMode()

@@ -328,7 +328,8 @@ def test_standalone_estimator_reproduces_the_closed_loop_estimates(closed_loop, 
     names, log = log_from_results(closed_loop.columns, closed_loop.data)
     (tmp_path / "log.csv").write_bytes(format_table(names, log))          # %.17g: full precision
     p = ftcekf("estimate", tmp_path / "log.csv", "--out", tmp_path / "est.csv", "--fmu-dir", fmu_dir,
-               "--mode", "ftcekf", "--q-preset", "not_optimized")
+               "--mode", "ftcekf", "--q-preset", "not_optimized", "--preset", "paper", "--noise-profile", "paper",
+               "--no-align")
     assert p.returncode == 0, p.stderr
     header = (tmp_path / "est.csv").read_text().splitlines()[0].split(",")
     assert header == ["time", *OUTPUT_COLUMNS]
@@ -505,8 +506,12 @@ def test_doc_tables_list_every_variable_and_parameter_default(fmu_dir):
     md = read_model_description(str(fmu_dir / "FTCEKF.fmu"))
     for v in md.modelVariables:
         row = next(ln for ln in block.splitlines() if ln.startswith(f"| `{v.name}` |"))
-        if v.causality == "parameter":
-            assert f"| {v.start} |" in row or f'| "{v.start}" |' in row, row
+        if v.causality == "parameter":      # the schema's table (estimator_fmu.options.options_markdown)
+            from estimator_fmu.options import BY_NAME
+            start = BY_NAME[v.name].start
+            shown = ("true" if start else "false") if isinstance(start, bool) else (
+                f"`{start}`" if isinstance(start, str) else f"{start:.6g}" if isinstance(start, float) else str(start))
+            assert f"| {shown} |" in row, row
         else:
             assert f"| {v.causality} |" in row and (v.unit is None or f"| {v.unit} |" in row), row
 

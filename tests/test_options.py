@@ -166,9 +166,31 @@ def test_a_value_set_overrides_its_preset_entry():
     s = make(window_gps_pos=7, nis_gross_factor=4.0, monitor_mag=False)
     assert (s.window_gps_pos, s.nis_gross_factor, s.monitor_mag) == (7, 4.0, False)
     assert s.core.fault_tolerance.gps_pos.window == 7 and not s.core.fault_tolerance.mag.enabled
-    # a value equal to its start value cannot be told from one left alone: it takes the preset's
-    # entry (to fly a robust entry at its paper value, set preset = paper and the entries wanted)
+    # set as a plain attribute (not through fmi2Set*), a start value cannot be told from one left
+    # alone: it takes the preset's entry
     assert make(gyro_bias_states=False).gyro_bias_states
+
+
+def _vr(s, name):
+    return next(vr for vr, v in s.vars.items() if v.name == name)
+
+
+def test_a_host_writing_a_start_value_keeps_it():
+    s = FTCEKF(instance_name="est")
+    s.set_boolean([_vr(s, "gyro_bias_states")], [False])       # fmi2SetBoolean before initialization
+    s.set_integer([_vr(s, "window_gps_pos")], [START_VALUES["window_gps_pos"]])
+    s.setup_experiment(start_time=0.0)
+    s.enter_initialization_mode()
+    s.exit_initialization_mode()
+    assert not s.gyro_bias_states and not s.core.tuning.gyro_bias_states
+    assert s.core.fault_tolerance.gps_pos.window == START_VALUES["window_gps_pos"]
+    assert s.mag_bias_states and s.core.tuning.mag_bias_states        # the rest: robust
+    # a saved state flies on as it was (the explicit start value kept, the preset not re-applied)
+    for _ in range(3):
+        s.do_step(s.expected_time_s(), 0.01)
+    t = FTCEKF(instance_name="est2")
+    t._set_fmu_state(s._get_fmu_state())
+    assert not t.core.tuning.gyro_bias_states and t.core.tuning.mag_bias_states
     # q_preset and Q1..Q4 go together: a user who picks a Q preset keeps all four of it
     s = make(q_preset="optimized")
     assert s.q_preset == "optimized" and "Q3" not in s.preset_changes

@@ -239,7 +239,8 @@ def test_estimator_skips_nan_gyro_and_says_so_once(fmu_dir):
                           "fault_time_s": 1.0}}
     res = run_system(load_system(), fmu_dir, MasterConfig(3.0), params)
     assert res.completed, res.end_reason
-    warn = [ln for ln in res.logs if ln.startswith("[warning] FTCEKF:")]
+    # (FTCEKF.fmu with nothing set flies the robust preset, which notes the wind states it left off)
+    warn = [ln for ln in res.logs if ln.startswith("[warning] FTCEKF:") and "robust:" not in ln]
     assert len(warn) == 2, warn
     assert any("non-finite gyro_x reading skipped" in w for w in warn)
     assert any("non-finite gyro_z reading skipped" in w for w in warn)

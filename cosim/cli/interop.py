@@ -14,6 +14,8 @@ from cosim.cli.group import main, overrides
 
 _ESTIMATOR_MODES = ("ftcekf", "cekf1")
 _Q_PRESETS = ("not_optimized", "optimized")
+#: the sensor profiles of Sensors.fmu (sensors_fmu.models.NOISE_PROFILES; not imported: the CLI loads lazily)
+_NOISE_PROFILES = ("realistic", "mems", "paper")
 
 
 @main.command("export-ssp")
@@ -51,17 +53,25 @@ def export_ssp_cmd(scenario, out_file, fmu_dir, stop_time, seed, tuned):
               help="Folder of FTCEKF.fmu (built there first if missing or stale).")
 @click.option("--mode", type=click.Choice(_ESTIMATOR_MODES), default="ftcekf", show_default=True,
               help="ftcekf: switch to CEKF2 on a gyro fault; cekf1: CEKF1 only.")
-@click.option("--q-preset", type=click.Choice(_Q_PRESETS), default="not_optimized", show_default=True,
-              help="Process noise Q of Table 5.")
+@click.option("--q-preset", type=click.Choice(_Q_PRESETS), default=None,
+              help="Process noise Q of Table 5 (default: the preset's; paper: not_optimized).")
 @click.option("--preset", type=click.Choice(("robust", "paper", "auto")), default="robust", show_default=True,
               help="Estimator preset (docs/estimator-fmu.md): robust for a log of a real or foreign vehicle, "
                    "paper for the paper's scheme; --set and --params values override its entries.")
+@click.option("--noise-profile", type=click.Choice(_NOISE_PROFILES), default="realistic", show_default=True,
+              help="Sensor profile the estimator assumes (FTCEKF noise_profile: matched R, quantization, GPS "
+                   "latency); the default of `ftcekf static-log`.")
+@click.option("--align/--no-align", default=True, show_default=True,
+              help="Start from the log's first readings (heading from the magnetometer, position and "
+                   "velocity from the GPS) instead of the paper's X0 (yaw -60 deg); *0_hat given by --set or "
+                   "--params win.")
 @click.option("--set", "assignments", multiple=True, metavar="NAME=VALUE",
               help="Any other FTCEKF.fmu parameter (repeatable), e.g. --set detector_mode=paper.")
 @click.option("--quiet", is_flag=True, help="Do not print the FMU's warnings.")
 @click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
               help="Parameter file written by `ftcekf calibrate` (its [parameters.FTCEKF], before --set).")
-def estimate(log_file, out_file, fmu_dir, mode, q_preset, preset, assignments, quiet, params_file):
+def estimate(log_file, out_file, fmu_dir, mode, q_preset, preset, noise_profile, align, assignments, quiet,
+             params_file):
     """Feed a recorded sensor LOG.csv through FTCEKF.fmu alone; write the estimates,
     standard deviations, fault flag and active mode per sample (docs/estimator-fmu.md)."""
     from cosim.fmi.build import build_all
@@ -69,26 +79,38 @@ def estimate(log_file, out_file, fmu_dir, mode, q_preset, preset, assignments, q
     from cosim.studies.estimate import estimate_to_file, parse_assignments, scan_sensor_log
     check_writable_dir(Path(out_file).parent)     # before reading the log
     log = scan_sensor_log(log_file)                # validated in one pass, read again while estimating
-    params = {"mode": mode, "q_preset": q_preset, "preset": preset}
+    params = {"mode": mode, "preset": preset, "noise_profile": noise_profile,
+              **({"q_preset": q_preset} if q_preset else {})}
     from cosim.flight.params_file import estimator_params
-    params.update(estimator_params(params_file))
-    params.update(parse_assignments(assignments))
+    from cosim.studies.estimate import initial_alignment
+    given = {**estimator_params(params_file), **parse_assignments(assignments)}
+    if align:
+        params.update(initial_alignment(log))
+    params.update(given)
     from estimator_fmu.config import Q_PRESETS
     given_q = [n for n in ("Q1", "Q2", "Q3", "Q4") if n in params]
-    if given_q and params["q_preset"] in Q_PRESETS:
+    if given_q and params.get("q_preset", "not_optimized") in Q_PRESETS:
         # a Q given on its own switches to custom values, the others from the chosen preset
-        base = params["q_preset"]
+        base = params.get("q_preset", "not_optimized")
         for n, v in zip(("Q1", "Q2", "Q3", "Q4"), Q_PRESETS[base]):
             params.setdefault(n, repr(v))
         params["q_preset"] = "custom"
         click.echo(f"{', '.join(given_q)} given: q_preset = custom, the other Q from {base}", err=True)
     build_all(Path(fmu_dir), names=["FTCEKF"], progress=lambda n: click.echo(f"built {fmu_dir}/{n}.fmu"))
     # warnings (e.g. a skipped non-finite reading) as they come; errors end up in the one-line message
-    sink = None if quiet else (lambda line: click.echo(line, err=True) if line.startswith("[warning]") else None)
+    notes = []
+
+    def sink(line):
+        if line.startswith("[warning] FTCEKF: robust:"):      # the preset's note: with the summary below
+            notes.append(line.split("robust: ", 1)[1])
+        elif line.startswith("[warning]") and not quiet:
+            click.echo(line, err=True)
     res = estimate_to_file(log, out_file, Path(fmu_dir) / "FTCEKF.fmu", params, log_sink=sink)
     det = (f", gyro fault declared at t = {res.detection_time_s:.6g} s"
            if res.detection_time_s is not None else "")
     click.echo(f"{log_file}: {res.n_rows} of {len(log)} samples (h = {log.step_s:g} s) -> {out_file}{det}")
+    click.echo(f"  estimator preset {preset}, noise profile {params.get('noise_profile', noise_profile)}"
+               + "".join(f"; {n}" for n in notes))
     if not res.completed:
         click.echo(f"  ended early: {res.end_reason}")
         sys.exit(1)

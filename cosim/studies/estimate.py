@@ -628,6 +628,37 @@ def run_estimator(log: SensorLog | SensorLogFile, fmu_path: str | Path, paramete
                 pass
 
 
+def initial_alignment(log: "SensorLog | SensorLogFile", rows: int = 10) -> dict:
+    """Initial estimates X0 from the log's first readings (FTCEKF.fmu parameters ``*0_hat``): the
+    heading from the first ``rows`` magnetometer readings, the vehicle taken as level (the
+    tilt is not observable without motion or an accelerometer, and converges in flight), and
+    the position and velocity from the first GPS sample.  The paper's X0 (yaw estimate -60 deg, the
+    rest 0) is a convergence test on its own simulated flight, not a start for a recorded one.
+
+    psi0 [rad] solves z_mag = Rz(psi)^T m_E for a level vehicle (eq. (27) at phi = theta = 0):
+    psi0 = atan2(-m_y, m_x) + atan2(m_E,y, m_E,x)."""
+    from sensors_fmu.models import MAG_FIELD_EARTH_UT
+    t, x, gps_new = next(iter(log.blocks(rows=max(rows, 1))))
+    mag = x[:rows, 0:3]
+    ok = np.all(np.isfinite(mag), axis=1)
+    out: dict = {}
+    if ok.any():
+        mx, my = float(np.mean(mag[ok, 0])), float(np.mean(mag[ok, 1]))
+        m_e = np.asarray(MAG_FIELD_EARTH_UT, dtype=float)
+        psi = math.atan2(-my, mx) + math.atan2(float(m_e[1]), float(m_e[0]))
+        out["psi0_hat"] = math.atan2(math.sin(psi), math.cos(psi))
+        out["phi0_hat"] = out["theta0_hat"] = 0.0
+    g = np.flatnonzero(np.asarray(gps_new, dtype=bool))
+    if g.size:
+        k = int(g[0])
+        pos, vel = x[k, 6:9], x[k, 9:12]
+        if np.all(np.isfinite(pos)):
+            out.update(x0_hat=float(pos[0]), y0_hat=float(pos[1]), z0_hat=float(pos[2]))
+        if np.all(np.isfinite(vel)):
+            out.update(x_dot0_hat=float(vel[0]), y_dot0_hat=float(vel[1]), z_dot0_hat=float(vel[2]))
+    return out
+
+
 def _set_parameter(fmu, var, value) -> None:
     vr = [var.valueReference]
     where = f"FTCEKF.{var.name}"

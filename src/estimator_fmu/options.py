@@ -441,12 +441,13 @@ def gps_latency_steps(noise_profile: str, step_size_s: float) -> int:
     return int(round(lat / float(step_size_s))) if lat > 0.0 else 0
 
 
-def preset_values(preset: str, given: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
+def preset_values(preset: str, given: dict[str, Any],
+                  explicit: "set[str] | frozenset[str]" = frozenset()) -> tuple[dict[str, Any], list[str]]:
     """The values of ``preset`` for the parameters ``given`` (name -> value, every option or a
     part; the missing ones at their start values), and notes on entries left out.
 
-    A parameter whose given value differs from its start value keeps it (it was set); the
-    others take the preset's entry.  ``robust`` derives: latency_gps_steps = the profile's GPS
+    A parameter in ``explicit`` (written by the host), or whose given value differs from its start
+    value, keeps it (it was set); the others take the preset's entry.  ``robust`` derives: latency_gps_steps = the profile's GPS
     latency in periods plus latency_imu_steps (a Jacobi host's lag is on both); wind_states and
     gust_states only with process_rotor_drag_kd > 0 (the drag acts on the wind; without it they
     are left off, with a note).  Returns (changes, notes): changes = name -> new value for the
@@ -455,7 +456,7 @@ def preset_values(preset: str, given: dict[str, Any]) -> tuple[dict[str, Any], l
     if name == "paper":
         return {}, []
     cur = {**START_VALUES, **given}
-    is_start = {n: cur[n] == START_VALUES[n] for n in START_VALUES}
+    is_start = {n: cur[n] == START_VALUES[n] and n not in explicit for n in START_VALUES}
     entries = dict(ROBUST_FIXED)
     notes: list[str] = []
     ts = float(cur["step_size_s"]) if float(cur["step_size_s"]) > 0.0 else 0.01
@@ -485,9 +486,10 @@ CONTEXT = ("preset", "mode", "noise_profile", "step_size_s", "latency_imu_steps"
 
 
 def effective_values(preset: str, given: dict[str, Any]) -> dict[str, Any]:
-    """Every parameter's value as the estimator flies it: the start values, ``given`` over them,
-    and the preset's entries over those left at their start."""
-    changes, _notes = preset_values(preset, given)
+    """Every parameter's value as the estimator flies it when a host writes ``given`` (each of
+    them explicit, as the project's master writes a scenario's parameters): the start values,
+    ``given`` over them, and the preset's entries over the others."""
+    changes, _notes = preset_values(preset, given, explicit=set(given))
     return {**START_VALUES, **given, **changes, "preset": preset}
 
 

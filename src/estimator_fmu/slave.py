@@ -176,15 +176,50 @@ class FTCEKF(ProjectSlave):
         self._t_origin_s: float | None = None
         #: the parameters the preset moved at the last initialization (name -> value)
         self.preset_changes: dict = {}
+        #: the parameters the host wrote before initialization (they keep their value)
+        self._explicit: set[str] = set()
+        self._vr_names: dict | None = None
+        self._restoring = False
 
     # ------------------------------------------------------------------ build
+    def _note_set(self, vrs) -> None:
+        """Record the parameters a host writes (fmi2Set*) before initialization: set explicitly,
+        they override their preset entry even at their start value."""
+        names = self._vr_names
+        if names is None:
+            names = self._vr_names = {vr: v.name for vr, v in self.vars.items()}
+        self._explicit.update(names[vr] for vr in vrs if vr in names)
+
+    def set_real(self, vrs, values):
+        if not self._initialized:
+            self._note_set(vrs)
+        return super().set_real(vrs, values)
+
+    def set_integer(self, vrs, values):
+        if not self._initialized:
+            self._note_set(vrs)
+        return super().set_integer(vrs, values)
+
+    def set_boolean(self, vrs, values):
+        if not self._initialized:
+            self._note_set(vrs)
+        return super().set_boolean(vrs, values)
+
+    def set_string(self, vrs, values):
+        if not self._initialized:
+            self._note_set(vrs)
+        return super().set_string(vrs, values)
+
     def _apply_preset(self) -> None:
-        """Give every parameter left at its start value its ``preset`` entry (estimator_fmu.options):
-        the FMU's variables then read back the values the estimator flies."""
+        """Give every parameter neither written by the host (fmi2Set*) nor moved from its start
+        value its ``preset`` entry (estimator_fmu.options): the FMU's variables then read back
+        the values the estimator flies."""
         if self.preset not in PRESET_NAMES:
             raise SlaveError(f"preset = {self.preset!r}: must be one of {', '.join(PRESET_NAMES)}")
+        if self._restoring:          # a saved state holds the values it flew, the preset's included
+            return
         given = {n: getattr(self, n) for n in START_VALUES}
-        changes, notes = preset_values(self.preset, given)
+        changes, notes = preset_values(self.preset, given, explicit=self._explicit)
         self.__dict__.update(changes)
         self.preset_changes = dict(changes)
         for note in notes:
@@ -385,7 +420,11 @@ class FTCEKF(ProjectSlave):
         # start values: it is restored as preset = paper, not as today's auto (= robust)
         if "preset" not in state.get("variables", {"preset": None}):
             state = {**state, "variables": {**state["variables"], "preset": "paper"}}
-        super()._set_fmu_state(state)
+        self._restoring = True
+        try:
+            super()._set_fmu_state(state)
+        finally:
+            self._restoring = False
 
     def get_internal_state(self) -> dict:
         return {"core": self.core.get_state(), "logged": sorted(self._logged),

@@ -580,6 +580,8 @@ class RunParams:
                         seed=int(self.seed), noise_profile=self.noise, gyro_model=self.gyro_model,
                         gps_rate_hz=float(self.gps_rate_hz), trajectory=self.trajectory, feedback=self.feedback,
                         estimator_mode=self.estimator_mode, q_preset=self.q_preset,
+                        # every estimator value is in the parameters: the FMU flies them as they are
+                        estimator_preset="paper",
                         detector_mode=self.detector_mode, fault=fault, extra_faults=extra,
                         parameters={"Quadrotor": quad, "SMC": smc, "FTCEKF": est}).validate()
 
