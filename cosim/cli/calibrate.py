@@ -30,7 +30,10 @@ def _floats3(text: str, what: str) -> tuple[float, float, float]:
 @click.option("--end", "t_end", type=float, default=None, help="End of the static segment [s].")
 @click.option("--attitude", default="0,0,0", show_default=True, metavar="PHI,THETA,PSI",
               help="Attitude during the segment [rad], for the magnetometer's hard-iron offset.")
-def calibrate(log_file, out_file, t_start, t_end, attitude):
+@click.option("--preset", type=click.Choice(("robust", "paper")), default="robust", show_default=True,
+              help="Estimator preset the file completes: its R leaves out the biases that preset's "
+                   "states estimate (robust: the gyro's and the magnetometer's).")
+def calibrate(log_file, out_file, t_start, t_end, attitude, preset):
     """Noise density, bias instability and bias per axis from a static segment of a sensor
     LOG.csv (the `ftcekf estimate` log format); writes FILE.toml for `--params` and FILE.png."""
     from cosim.studies.calibrate import calibrate as _calibrate, write_calibration
@@ -38,7 +41,7 @@ def calibrate(log_file, out_file, t_start, t_end, attitude):
     att = _floats3(attitude, "--attitude")
     log = read_sensor_log(log_file)
     cal = _calibrate(log, t_start, t_end, attitude_rad=att)
-    toml_path, png = write_calibration(cal, out_file)
+    toml_path, png = write_calibration(cal, out_file, preset)
     deg = 57.29577951308232
     for name, fits, bias in (("gyro", cal.gyro, cal.gyro_bias_rad_s),):
         for a, f, b in zip("xyz", fits, bias):

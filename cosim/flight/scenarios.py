@@ -198,10 +198,12 @@ class Scenario:
     @property
     def resolved_estimator_preset(self) -> str:
         """``estimator_preset`` with auto decided: paper on the paper noise profile and plant, robust
-        otherwise."""
+        otherwise (other sensors, a calibrated custom profile among them, or an airframe)."""
         if self.estimator_preset != "auto":
             return self.estimator_preset
-        return "paper" if self.noise_profile == "paper" and self.airframe == "off" else "robust"
+        # the sensors flown: a [parameters.Sensors] profile (a calibration file's "custom") counts
+        sensors = self.parameters.get("Sensors", {}).get("noise_profile", self.noise_profile)
+        return "paper" if sensors == "paper" and self.airframe == "off" else "robust"
 
     def airframe_values(self) -> dict[str, float]:
         """The true plant's airframe coefficients (Quadrotor.fmu's parameters; {} for "off")."""

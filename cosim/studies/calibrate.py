@@ -307,16 +307,24 @@ class Calibration:
             gyro_bias_instability_rad_s=s["gyro_bias_instability_rad_s"], gyro_lsb_rad_s=s["gyro_lsb_rad_s"],
             mag_offset_uT=tuple(s[f"mag_offset_{a}_uT"] for a in AXES), mag_lsb_uT=s["mag_lsb_uT"])
 
-    def estimator_parameters(self) -> dict:
-        """FTCEKF.fmu measurement noise matching the segment: ``r_preset = "custom"`` and
-        R1..R4 = :func:`estimator_fmu.config.matched_r` of :meth:`profile` (the same rule as
-        ``r_preset = "matched"`` on a named profile: white noise, quantization, and the biases
-        the 12-state filter counts as noise; no scale-factor term, a static log has no rate).
-        R3, R4 only with GPS readings in the log."""
-        r = matched_r(self.profile())
+    def estimator_parameters(self, preset: str = "robust") -> dict:
+        """The FTCEKF.fmu values that complete ``preset`` for these sensors: measurement noise
+        ``r_preset = "custom"`` with R1..R4 = :func:`estimator_fmu.config.matched_r` of
+        :meth:`profile` (the same rule as ``r_preset = "matched"`` on a named profile: white
+        noise, quantization, and the biases the filter counts as noise: all of them for the
+        paper preset's 12 states, none that the robust preset's gyro and magnetometer bias states
+        estimate; no scale-factor term, a static log has no rate), and the quantization step and
+        white noise of the stuck checks.  R3, R4 only with GPS readings in the log."""
+        from estimator_fmu.options import ROBUST_FIXED, resolve_preset
+        robust = resolve_preset(preset) == "robust"
+        r = matched_r(self.profile(), gyro_bias_states=robust and ROBUST_FIXED["gyro_bias_states"],
+                      mag_bias_states=robust and ROBUST_FIXED["mag_bias_states"])
         p = {"r_preset": "custom", "R1": r[0], "R2": r[1]}
         if self.gps:
             p["R3"], p["R4"] = r[2], r[3]
+        s = self.sensors_parameters()
+        p.update(lsb_gyro_rad_s=s["gyro_lsb_rad_s"], noise_std_gyro_rad_s=s["sigma_gyro_rad_s"],
+                 lsb_mag_uT=s["mag_lsb_uT"], noise_std_mag_uT=s["sigma_mag_uT"])
         return p
 
 
@@ -422,7 +430,7 @@ def _table(name: str, items: dict, comments: dict | None = None) -> list[str]:
     return lines + [""]
 
 
-def calibration_toml(cal: Calibration) -> str:
+def calibration_toml(cal: Calibration, preset: str = "robust") -> str:
     """The TOML text :func:`write_calibration` writes."""
     g, m = cal.gyro, cal.mag
     lines = ["# Written by `ftcekf calibrate` (cosim/studies/calibrate.py); docs/sensors.md.",
@@ -430,7 +438,7 @@ def calibration_toml(cal: Calibration) -> str:
              "# [gyro], [mag], [gps]: the figures per axis (x, y, z), SI units, for reference.", ""]
     lines += _table("meta", {"source": cal.source, "t_start_s": cal.t_start_s, "t_end_s": cal.t_end_s,
                              "step_s": cal.step_s, "n_samples": cal.n_samples,
-                             "attitude_rad": list(cal.attitude_rad)})
+                             "attitude_rad": list(cal.attitude_rad), "estimator_preset": preset})
     lines += _table("gyro", {
         "noise_density_rad_s_sqrt_hz": [f.noise_density for f in g],
         "bias_instability_rad_s": [f.bias_instability for f in g],
@@ -452,7 +460,7 @@ def calibration_toml(cal: Calibration) -> str:
     if cal.gps:
         lines += _table("gps", {k: v for k, v in cal.gps.items()})
     lines += _table("parameters.Sensors", cal.sensors_parameters())
-    lines += _table("parameters.FTCEKF", cal.estimator_parameters(),
+    lines += _table("parameters.FTCEKF", cal.estimator_parameters(preset),
                     {"R1": "uT^2", "R2": "(rad/s)^2", "R3": "m^2", "R4": "(m/s)^2"})
     return "\n".join(lines)
 
@@ -488,9 +496,10 @@ def plot_allan(cal: Calibration, path) -> Path:
     return p
 
 
-def write_calibration(cal: Calibration, out_toml) -> tuple[Path, Path]:
-    """Write the TOML file and the Allan figure next to it (same name, .png)."""
+def write_calibration(cal: Calibration, out_toml, preset: str = "robust") -> tuple[Path, Path]:
+    """Write the TOML file (its [parameters.FTCEKF] completing ``preset``) and the Allan
+    figure next to it (same name, .png)."""
     p = Path(out_toml)
-    atomic_write_bytes(p, calibration_toml(cal).encode("utf-8"))
+    atomic_write_bytes(p, calibration_toml(cal, preset).encode("utf-8"))
     png = plot_allan(cal, p.with_suffix(".png"))
     return p, png
