@@ -350,6 +350,10 @@ class FTCEKF(ProjectSlave):
     def on_initialize(self) -> None:
         self._logged = set()
         self.core = self._build()
+        # from here on the host's writes are inputs: the base class's setters, without the
+        # look-up of set_* above in every step (instance attributes win over the class's)
+        for name in ("set_real", "set_integer", "set_boolean", "set_string"):
+            self.__dict__[name] = getattr(ProjectSlave, name).__get__(self)
         self._aug_names = self.core.layout.state_names({b: v[0] for b, v in _AUG_OUT.items()})
         self._t_origin_s = None
         self._publish()
