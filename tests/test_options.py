@@ -76,7 +76,7 @@ def test_docs_parameter_table_is_the_schema():
 
 
 # ---------------------------------------------------------------- every option reaches the core
-def _fingerprint(s: FTCEKF) -> str:
+def fingerprint(s: FTCEKF) -> str:
     """Everything the built core was configured with."""
     core = s.core
     inner = getattr(core, "core", core)
@@ -136,13 +136,13 @@ def _moved_value(o) -> object:
 def test_every_option_reaches_the_core(opt):
     base = make(**_BASE)
     moved = make(**_moved(opt))
-    assert _fingerprint(moved) != _fingerprint(base), f"{opt.name} does not reach the core's configuration"
+    assert fingerprint(moved) != fingerprint(base), f"{opt.name} does not reach the core's configuration"
 
 
 def test_drag_and_force_gain_states_reach_the_core():
-    plain = _fingerprint(make(preset="paper"))
-    assert _fingerprint(make(preset="paper", drag_state=True)) != plain
-    assert _fingerprint(make(preset="paper", force_gain_states=True)) != plain
+    plain = fingerprint(make(preset="paper"))
+    assert fingerprint(make(preset="paper", drag_state=True)) != plain
+    assert fingerprint(make(preset="paper", force_gain_states=True)) != plain
 
 
 # ---------------------------------------------------------------- presets
@@ -150,13 +150,13 @@ def test_paper_preset_is_every_start_value():
     s = make(preset="paper")
     assert s.preset_changes == {}
     assert all(getattr(s, n) == v for n, v in START_VALUES.items() if n != "preset")
-    assert _fingerprint(s) == _fingerprint(make(preset="paper", window=START_VALUES["window"]))
+    assert fingerprint(s) == fingerprint(make(preset="paper", window=START_VALUES["window"]))
 
 
 def test_auto_is_robust_in_a_host_that_sets_nothing():
     assert resolve_preset("auto") == "robust"
     auto, robust, paper = make(), make(preset="robust"), make(preset="paper")
-    assert _fingerprint(auto) == _fingerprint(robust) != _fingerprint(paper)
+    assert fingerprint(auto) == fingerprint(robust) != fingerprint(paper)
     for n, v in ROBUST_FIXED.items():
         assert getattr(auto, n) == v, n          # the variables read back what the estimator flies
     assert auto.core.fault_tolerance.enabled and auto.core.tuning.torque_gain_states

@@ -24,7 +24,7 @@ from cosim.studies.campaign.presets import canonical_key, covered_fmu_entries, p
 from cosim.studies.campaign.spec import load_spec, parse_spec
 from estimator_fmu.delay import JACOBI_LATENCY_STEPS
 from estimator_fmu.options import ROBUST_FIXED
-from estimator_fmu.slave import FTCEKF
+from test_options import fingerprint, make
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -83,25 +83,6 @@ def _robust_104() -> dict:
     new["fixed"] = {k: v for k, v in raw["fixed"].items() if k in _NOT_ESTIMATOR}
     new["fixed"]["estimator_preset"] = "robust"
     return new
-
-
-def make(**params) -> FTCEKF:
-    s = FTCEKF(instance_name="est")
-    for k, v in params.items():
-        setattr(s, k, v)
-    s.setup_experiment(start_time=0.0)
-    s.enter_initialization_mode()
-    s.exit_initialization_mode()
-    return s
-
-
-def fingerprint(s: FTCEKF) -> str:
-    core = s.core
-    inner = getattr(core, "core", core)
-    return repr([inner.tuning, inner.detector.config, inner.fault_tolerance, inner.params, inner.scenario,
-                 inner.noise_profile, type(core).__name__,
-                 tuple(getattr(core, n, None) for n in ("latency_imu_steps", "latency_gps_steps",
-                                                        "output_correction"))])
 
 
 # ------------------------------------------------------------------ campaigns
