@@ -30,7 +30,7 @@ LATE_KEYS = AF_KEYS + ("gyro_bias_states", "mag_bias_states", "disturbance_state
                        "P0_torque_gain", "torque_gain_lookback_s", "torque_gain_all_terms", "gust_states", "Q_gust",
                        "P0_gust", "gust_state_tau_s", "force_gain_states", "Q_force_gain", "P0_force_gain",
                        "handover_state", "output_correction", "smc_motor_lag_s", "nis_calibration_spread", "track_torque_gain",
-                       "gyro_onset_lookback", "ft_gross_factor")
+                       "gyro_onset_lookback", "ft_gross_factor", "estimator_options")
 
 
 def _old_style(d: dict) -> dict:

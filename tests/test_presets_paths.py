@@ -16,6 +16,7 @@ import io
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from cosim.flight.scenarios import ScenarioError, load_scenario
@@ -179,3 +180,93 @@ def test_scenario_lists_what_differs_from_its_preset():
                                    "parameters": {"FTCEKF": {"window_gps_pos": 3, "noise_profile": "realistic"}}})
     assert s.preset_overrides() == {"window_gps_pos": 3}
     assert load_scenario("cekf2-rate-s2").preset_overrides() == {"Q2_cekf2": 6.72e-9}
+
+
+# ------------------------------------------------------------------ every option from a campaign
+from cosim.studies.campaign.presets import OWNED_ELSEWHERE, schema_only          # noqa: E402
+from estimator_fmu.options import OPTIONS, START_VALUES                          # noqa: E402
+from test_options import _moved_value                                             # noqa: E402
+
+_SMALL = {"duration_s": 5.0, "fault_mode": "none", "noise": "realistic"}
+#: a run on which every option acts: the augmented states on (the rest at their defaults)
+_ON = {"gyro_bias_states": True, "mag_bias_states": True, "torque_gain_states": True, "gyro_scale_states": True,
+       "disturbance_states": True, "Q2_cekf2": 1e-9, "fault_tolerance": "on", "latency_gps_steps": 3,
+       "nis_calibration_s": 20.0}
+#: what an option needs beside the run above to act (its dependencies)
+_NEEDS = {"gust_states": {"wind_states": True, "estimator_airframe": "nominal", "airframe": "recommended"},
+          "wind_states": {"estimator_airframe": "nominal", "airframe": "recommended"},
+          "gust_state_tau_s": {"gust_states": True, "wind_states": True, "estimator_airframe": "nominal",
+                               "airframe": "recommended"},
+          "Q_gust": {"gust_states": True, "wind_states": True, "estimator_airframe": "nominal", "airframe": "recommended"},
+          "P0_gust": {"gust_states": True, "wind_states": True, "estimator_airframe": "nominal", "airframe": "recommended"},
+          "Q_wind": {"wind_states": True, "estimator_airframe": "nominal", "airframe": "recommended"},
+          "P0_wind": {"wind_states": True, "estimator_airframe": "nominal", "airframe": "recommended"},
+          "Q_drag": {"drag_state": True, "disturbance_states": False},
+          "P0_drag": {"drag_state": True, "disturbance_states": False},
+          "drag_state": {"disturbance_states": False},
+          "Q_force_gain": {"force_gain_states": True}, "P0_force_gain": {"force_gain_states": True}}
+
+
+def _run_values(fixed: dict) -> dict:
+    p = parse_spec({"campaign": {"name": "t", "runs": 1}, "fixed": {**_SMALL, **fixed}}).expand(1)[0].params
+    return {"q_preset": p.q_preset, "r_preset": p.r_preset, "detector_mode": p.detector_mode,
+            "gyro_model": p.gyro_model, "step_size_s": p.step_size_s, **p.estimator_parameters()}
+
+
+def _campaign_move(opt, base: dict):
+    v = base.get(opt.name, START_VALUES[opt.name])
+    if opt.kind == "boolean":
+        return not v
+    if opt.name == "r_preset":
+        return "table5"                 # the base flies matched R (auto on the realistic profile)
+    if opt.name == "q_preset":
+        return "optimized"
+    if opt.name == "detector_mode":
+        return "paper"
+    if opt.name == "fault_tolerance":
+        return "off"
+    if opt.kind == "integer":
+        return v + 1
+    return _moved_value(opt) if v == START_VALUES[opt.name] else v * 1.5
+
+
+@pytest.mark.parametrize("opt", [o for o in OPTIONS if o.name not in OWNED_ELSEWHERE], ids=lambda o: o.name)
+def test_every_schema_option_is_a_campaign_key_that_reaches_the_estimator(opt):
+    """Each FTCEKF.fmu option, set in a spec by its FMU name, changes the estimator parameters the
+    run flies (on the FMU path, and on the core loop through the same values when it has no
+    RunParams field): fails when an option is dropped or renamed on the way."""
+    base_fixed = {**_ON, **_NEEDS.get(opt.name, {})}
+    if opt.name in ("Q1", "Q2", "Q3", "Q4"):        # Q given over a preset's: flown as custom Q
+        moved = _run_values({**base_fixed, opt.name: 1e-3})
+        assert moved["q_preset"] == "custom" and moved[opt.name] == 1e-3
+        return
+    value = _campaign_move(opt, base_fixed)
+    base = _run_values(base_fixed)
+    moved = _run_values({**base_fixed, opt.name: value})
+    assert moved != base, f"{opt.name} = {value!r} in a spec does not reach the estimator's parameters"
+    if schema_only(opt.name):
+        assert moved[opt.name] == value
+
+
+def test_a_pass_through_option_flies_the_same_on_the_core_loop_as_through_the_fmu():
+    """A run with an option the campaign has no field of builds its core-loop estimator from the
+    schema's values; at the option's start value that estimator is the one the RunParams
+    fields build (the same flight, bit for bit)."""
+    from cosim.flight.coreloop import Record, simulate
+    spec = {"campaign": {"name": "t", "runs": 1},
+            "fixed": {"duration_s": 8.0, "fault_time_s": 5.0, "noise": "realistic", "fault_tolerance": "on"}}
+    plain = parse_spec(spec).expand(1)[0].params
+    spec["fixed"]["history_s"] = START_VALUES["history_s"]
+    via_schema = parse_spec(spec).expand(1)[0].params
+    assert via_schema.estimator_options == (("history_s", START_VALUES["history_s"]),)
+    assert via_schema.loop_config().estimator_values is not None and plain.loop_config().estimator_values is None
+    a, b = simulate(plain.loop_config(), Record.TRACE), simulate(via_schema.loop_config(), Record.TRACE)
+    assert a.completed and b.completed
+    assert np.array_equal(a.x_hat, b.x_hat)
+
+
+def test_campaign_keys_owned_elsewhere_name_their_key():
+    with pytest.raises(SpecError, match="'noise_profile' is the campaign key 'noise'"):
+        parse_spec({"campaign": {"name": "t"}, "fixed": {**_SMALL, "noise_profile": "realistic"}})
+    with pytest.raises(SpecError, match="history_s = 'x', expected a real"):
+        parse_spec({"campaign": {"name": "t"}, "fixed": {**_SMALL, "history_s": "x"}})

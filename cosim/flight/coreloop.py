@@ -23,6 +23,7 @@ from controller_fmu.reference import HoverReference, Reference, TABLE3_HELIX
 from controller_fmu.smc import SMCConfig, SMCController
 from estimator_fmu.config import (MONITORED_SENSORS, Q_PRESETS, R_NAMES, DetectorConfig, FaultToleranceConfig,
                                   FilterTuning, resolve_r)
+from estimator_fmu.build import build_core
 from estimator_fmu.delay import DelayedFusion
 from estimator_fmu.ftcekf import FTCEKF
 from plant_fmu.airframe import NO_AIRFRAME, Airframe
@@ -79,6 +80,10 @@ class LoopConfig:
     latency_gps_steps: int = 0
     #: the delayed-fusion output corrected by the readings ahead of the horizon (estimator_fmu.delay)
     output_correction: bool = False
+    #: FTCEKF.fmu parameters by the schema's names (estimator_fmu.options): when given, the estimator
+    #: is built from them (estimator_fmu.build.build_core), as the FMU builds it, and the tuning,
+    #: detector, monitor, fault_tolerance, latency and output_correction fields above are not used
+    estimator_values: Optional[dict] = None
 
 
 def scenario_loop_config(scn, stop_time_s: Optional[float] = None) -> LoopConfig:
@@ -237,10 +242,13 @@ def simulate(cfg: LoopConfig, record: Record | bool = Record.TRACE, record_filte
     if fly_est:
         sensors = SensorSuite(cfg.noise, gyro_model=cfg.gyro_model, gps_rate_hz=cfg.gps_rate_hz, dt_s=h,
                               faults=list(cfg.faults), seed=cfg.seed)
-        est = FTCEKF(cfg.tuning, cfg.detector, cfg.estimator_mode, cfg.model_params, monitor=cfg.monitor,
-                     fault_tolerance=cfg.fault_tolerance, noise_profile=cfg.noise)
-        if cfg.latency_imu_steps or cfg.latency_gps_steps:
-            est = DelayedFusion(est, cfg.latency_imu_steps, cfg.latency_gps_steps, cfg.output_correction)
+        if cfg.estimator_values is not None:
+            est = build_core(cfg.estimator_values)
+        else:
+            est = FTCEKF(cfg.tuning, cfg.detector, cfg.estimator_mode, cfg.model_params, monitor=cfg.monitor,
+                         fault_tolerance=cfg.fault_tolerance, noise_profile=cfg.noise)
+            if cfg.latency_imu_steps or cfg.latency_gps_steps:
+                est = DelayedFusion(est, cfg.latency_imu_steps, cfg.latency_gps_steps, cfg.output_correction)
     wind_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x77696E64]))
     w = cfg.wind
     gust = np.zeros(3)

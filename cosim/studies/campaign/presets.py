@@ -10,7 +10,10 @@ The preset fills the keys of each run that the spec does not set; what it fills 
 hash) as one that states those keys by hand.
 
 Keys are the FTCEKF.fmu option names where a campaign key has one (:data:`ALIASES`); the old
-spellings stay readable and print a one-line note naming the new key.
+spellings stay readable and print a one-line note naming the new key.  Every other option of the
+schema is a key too, by its FMU name (``history_s``, ``readmit_mag_s``, ``psi0_hat`` ...): a run
+carries them in ``RunParams.estimator_options`` and both paths fly them (the core loop builds
+its estimator from the schema's values then, as the FMU does).
 """
 from __future__ import annotations
 
@@ -18,7 +21,7 @@ import sys
 from dataclasses import replace
 from typing import Any
 
-from estimator_fmu.options import PRESET_NAMES, ROBUST_FIXED, gps_latency_steps
+from estimator_fmu.options import BY_NAME, PRESET_NAMES, ROBUST_FIXED, gps_latency_steps
 
 #: the schema's (FTCEKF.fmu's) name -> the RunParams field that carries it
 ALIASES: dict[str, str] = {"nis_gross_factor": "ft_gross_factor", "window_gps_pos": "ft_window_gps_pos"}
@@ -56,6 +59,12 @@ _Q_GROUP = ("q_preset", "Q1", "Q2", "Q3", "Q4")
 def canonical_key(key: str, where: str, note=None) -> str:
     """The RunParams field of spec key ``key``: a schema name through :data:`ALIASES`, an old
     spelling with a one-line note on ``note`` (default: standard error)."""
+    if key in OWNED_ELSEWHERE:
+        from cosim.studies.campaign.params import SpecError
+        raise SpecError(f"{where}: {key!r} is the campaign key {OWNED_ELSEWHERE[key]!r}")
+    if key == "estimator_options":
+        from cosim.studies.campaign.params import SpecError
+        raise SpecError(f"{where}: name the estimator options themselves, by their FTCEKF.fmu names")
     if key in ALIASES:
         return ALIASES[key]
     if key in OLD_KEYS:
@@ -118,3 +127,39 @@ def preset_fill(preset: str, values: dict) -> dict:
 def covered_fmu_entries() -> set[str]:
     """The ROBUST_FIXED entries this module carries into campaigns (a test checks: all of them)."""
     return set(_ROBUST_CAMPAIGN)
+
+
+#: schema options whose campaign key is another one (the campaign owns them under that name)
+OWNED_ELSEWHERE: dict[str, str] = {"preset": PRESET_KEY, "noise_profile": "noise", "mode": "estimator_mode"}
+
+
+def schema_only(key: str) -> bool:
+    """True for an FTCEKF.fmu option that RunParams has no field of (a pass-through key)."""
+    from cosim.studies.campaign.params import PARAM_FIELDS
+    return key in BY_NAME and key not in PARAM_FIELDS and key not in ALIASES and key not in OWNED_ELSEWHERE
+
+
+def check_schema_option(key: str, value: Any, where: str) -> Any:
+    """Validate a pass-through option's value by the schema's type and range (SpecError naming it)."""
+    import math
+    from cosim.studies.campaign.params import SpecError
+    opt = BY_NAME[key]
+    kind = opt.python_type()
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if isinstance(value, bool) != (kind is bool) or not isinstance(value, kind):
+        raise SpecError(f"{where}: {key} = {value!r}, expected a {opt.kind} (FTCEKF.fmu's {key})")
+    if kind in (int, float):
+        if not math.isfinite(value) or (opt.min is not None and value < opt.min) or (
+                opt.max is not None and value > opt.max):
+            rng = f"[{opt.min}, {opt.max}]" if opt.max is not None else f">= {opt.min}"
+            raise SpecError(f"{where}: {key} = {value!r}, must be finite and in {rng}")
+    return value
+
+
+def split_options(values: dict) -> dict:
+    """``values`` with its pass-through keys moved into ``estimator_options`` (sorted pairs)."""
+    opts = {k: values.pop(k) for k in list(values) if schema_only(k)}
+    if opts:
+        values["estimator_options"] = tuple(sorted(opts.items()))
+    return values

@@ -53,8 +53,9 @@ from typing import Any, Optional
 
 import numpy as np
 
-from cosim.studies.campaign.presets import (DEFAULT_PRESET, PRESET_KEY, canonical_key, check_preset, preset_fill,
-                                           resolve_campaign_preset)
+from cosim.studies.campaign.presets import (DEFAULT_PRESET, PRESET_KEY, canonical_key, check_preset,
+                                           check_schema_option, preset_fill, resolve_campaign_preset, schema_only,
+                                           split_options)
 from cosim.studies.campaign.params import (PARAM_FIELDS, RunParams, SpecError, check_value, make_params,
                                            param_kind, params_hash)
 
@@ -192,7 +193,7 @@ class CampaignSpec:
                     values.update(preset_fill(preset, values))
                 except ValueError as exc:
                     raise SpecError(f"{where}: {exc}") from None
-                p = make_params(values, where)
+                p = make_params(split_options(values), where)
                 out.append(RunSpec(f"d{d:05d}-c{c:03d}", d, c, labels[c], p, case_labels[c],
                                    resolve_campaign_preset(preset, values)))
         return out
@@ -240,7 +241,9 @@ def parse_spec(raw: dict, where: str = "campaign spec") -> CampaignSpec:
         seen[key] = section
 
     def check(k, v, w):
-        return check_preset(v, w) if k == PRESET_KEY else check_value(k, v, w)
+        if k == PRESET_KEY:
+            return check_preset(v, w)
+        return check_schema_option(k, v, w) if schema_only(k) else check_value(k, v, w)
 
     fixed = {}
     for k, v in raw.get("fixed", {}).items():
