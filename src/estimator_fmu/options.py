@@ -348,8 +348,9 @@ def _declare_all() -> None:
                         "every start value), robust (every sensor monitored with real-sensor tests, bias, "
                         "torque-gain, force-gain, wind and gust states, delayed GPS fusion: what the "
                         "campaigns found), auto = robust (a host that sets nothing has its own vehicle and "
-                        "sensors; the project's paper scenarios set paper). A parameter set to a value "
-                        "other than its start value overrides its preset entry (docs/estimator-fmu.md)")
+                        "sensors; the project's paper scenarios set paper). A parameter the host writes before "
+                        "initialization, or whose value differs from its start value, keeps its value "
+                        "(docs/estimator-fmu.md)")
 
 
 _declare_all()
