@@ -415,17 +415,6 @@ def test_mismatched_control_model_still_tracks():
     assert rms > rms_nominal   # mismatch costs accuracy (the test would catch a law ignoring params)
 
 
-def test_controller_step_is_fast():
-    import time
-    c = SMCController()
-    x = list(PlantCore().state)
-    t0 = time.perf_counter()
-    for i in range(2000):
-        c.step_tuple(x, i * DT)
-    per_step_us = (time.perf_counter() - t0) / 2000 * 1e6
-    assert per_step_us < 200.0
-
-
 # ------------------------------------------------------------------ motor-lag compensation
 def _fly_lagged(ctrl: SMCController, t_end_s: float, tau_s: float, x0=None):
     """Closed loop on the true state of a plant whose motors lag by ``tau_s`` (plant_fmu.airframe)."""

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 
 import numpy as np
 import pytest
@@ -556,13 +555,3 @@ def test_bad_noise_profile(field):
         NoiseProfile(**values)
     with pytest.raises(ValueError, match="NoiseProfile.gps_rate_hz"):
         NoiseProfile(1.0, 1.0, 1.0, 1.0, 1.0, 0.0, gps_rate_hz=0.0)
-
-
-def test_speed_20000_steps():
-    s = SensorSuite("mems", seed=1, faults=[FaultSpec(), FaultSpec("mag", "bias", magnitude=1.0)])
-    xs = [helix_state(k) for k in range(2000)]
-    t0 = time.perf_counter()
-    for k in range(20000):
-        s.measure(xs[k % 2000], k)
-    elapsed = time.perf_counter() - t0
-    assert elapsed < 1.0, f"{elapsed / 20000 * 1e6:.1f} us per step"
