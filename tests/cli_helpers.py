@@ -15,3 +15,14 @@ def assert_one_line_error(p, *needles):
     line = one_error_line(p)
     for n in needles:
         assert n in line, line
+
+
+def ftcekf_outside(cwd, *args, env=None, timeout=900):
+    """The installed ``ftcekf`` console script (next to this interpreter), run in ``cwd``
+    (a folder outside the checkout), as a user runs it."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    exe = Path(sys.executable).with_name("ftcekf")
+    return subprocess.run([str(exe), *map(str, args)], capture_output=True, text=True, cwd=cwd,
+                          env=env, timeout=timeout)

@@ -35,7 +35,9 @@ def calibrate(log_file, out_file, t_start, t_end, attitude):
     LOG.csv (the `ftcekf estimate` log format); writes FILE.toml for `--params` and FILE.png."""
     from cosim.studies.calibrate import calibrate as _calibrate, write_calibration
     from cosim.studies.estimate import read_sensor_log
+    from cosim.fmi.archive import check_writable_file
     att = _floats3(attitude, "--attitude")
+    check_writable_file(Path(out_file))            # before seconds of Allan deviations
     log = read_sensor_log(log_file)
     cal = _calibrate(log, t_start, t_end, attitude_rad=att)
     toml_path, png = write_calibration(cal, out_file)
@@ -60,6 +62,8 @@ def static_log_cmd(out_file, duration, noise_profile, seed):
     """Write a static sensor log (vehicle at rest, level) made by Sensors.fmu's sensor core,
     in the `ftcekf estimate` log format: the input of `ftcekf calibrate`."""
     from cosim.studies.calibrate import write_static_log
+    from cosim.fmi.archive import check_writable_file
+    check_writable_file(Path(out_file))
     p = write_static_log(Path(out_file), duration_s=duration, noise_profile=noise_profile, seed=seed)
     click.echo(f"wrote {p} ({duration:g} s, {noise_profile}, seed {seed})")
 

@@ -90,14 +90,36 @@ class _Group(click.Group):
         return super().list_commands(ctx)
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
-        if args is not None or not standalone_mode:   # called from Python (CliRunner, tests)
+        if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode, **extra)
-        try:
-            super().main(args, prog_name, complete_var, standalone_mode, **extra)
-            code = 0
-        except SystemExit as exc:
-            code = exc.code
+        code = self._main_one_line(args, prog_name, complete_var, **extra)
+        if args is not None:                           # called from Python (CliRunner, tests)
+            sys.exit(code)
         _exit_process(code)
+
+    def _main_one_line(self, args, prog_name, complete_var, **extra) -> int:
+        """click's standalone main, with a usage error as one line on standard error
+        (``ftcekf: error: COMMAND: what is wrong (COMMAND --help)``, exit 2) instead of
+        click's four (usage, hint, blank, error)."""
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except click.UsageError as exc:
+            if isinstance(exc, getattr(click.exceptions, "NoArgsIsHelpError", ())):
+                exc.show()                             # `ftcekf` alone: the help, as click prints it
+                return exc.exit_code
+            where = exc.ctx.command_path if exc.ctx is not None else "ftcekf"
+            click.echo(f"ftcekf: error: {where}: {exc.format_message().rstrip('.')} "
+                       f"(see '{where} --help')", err=True)
+            return exc.exit_code
+        except click.ClickException as exc:
+            click.echo(f"ftcekf: error: {exc.format_message()}", err=True)
+            return exc.exit_code
+        except click.Abort:
+            click.echo("Aborted!", err=True)
+            return 1
+        except SystemExit as exc:
+            return exc.code
+        return rv if isinstance(rv, int) else 0
 
     def invoke(self, ctx):
         try:

@@ -32,7 +32,9 @@ def export_ssp_cmd(scenario, out_file, fmu_dir, stop_time, seed, tuned):
     from cosim.flight.runner import ensure_fmus
     from cosim.flight.scenarios import load_scenario
     from cosim.flight.ssp_export import export_ssp
+    from cosim.fmi.archive import check_writable_file
     scn = load_scenario(scenario, overrides(stop_time, seed))
+    check_writable_file(Path(out_file))            # before building the FMUs
     if tuned:
         from cosim.flight.scenarios import apply_tuned
         scn = apply_tuned(scn, tuned)

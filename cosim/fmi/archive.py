@@ -378,21 +378,92 @@ def fsync_folder(folder: Path) -> None:
         os.close(fd)
 
 
+class OutputPathError(OSError, ValueError):
+    """A file cannot be written where it was asked for (bad input, exit code 2); the message
+    names that file and its folder, never the temporary file the write goes through.  Still an
+    OSError (with the cause's errno and strerror) for the callers that handle a full disk."""
+
+    def __init__(self, message: str, cause: OSError | None = None):
+        super().__init__(getattr(cause, "errno", None), getattr(cause, "strerror", None))
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it where the system tells it (Linux)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):  # pragma: no cover - not Linux
+        pass
+    m = os.umask(0o022)  # pragma: no cover
+    os.umask(m)          # pragma: no cover
+    return m             # pragma: no cover
+
+
+def _why_not(folder: Path, exc: OSError) -> str:
+    """Why ``folder`` cannot take a file, for a message: a path part that is a file, else the
+    system's reason."""
+    for part in [folder, *folder.parents]:
+        if part.exists():
+            if not part.is_dir():
+                return f"{part} is a file, not a folder"
+            break
+    return exc.strerror or str(exc)
+
+
+def check_writable_file(path: Path, what: str = "--out") -> Path:
+    """OutputPathError unless ``path`` can be written: its folder exists or can be created and
+    takes a new file, and ``path`` is not a folder.  For commands that compute before they
+    write (``calibrate``): check first.  Creates the folder, nothing else."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputPathError(f"{what} {path}: is a folder, not a file")
+    folder = path.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputPathError(f"{what} {path}: cannot create its folder {folder} "
+                              f"({_why_not(folder, exc)})", exc) from None
+    probe = folder / f".ftcekf-probe-{os.getpid()}"
+    try:
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise OutputPathError(f"{what} {path}: cannot write in {folder} ({exc.strerror or exc})", exc) from None
+    return path
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` so that an interrupted write never leaves a
-    truncated file in place of a good one (temp file + fsync + rename)."""
+    truncated file in place of a good one (temp file + fsync + rename).
+
+    The file gets the mode a plain ``open(path, "w")`` would give it (0o666 less the
+    umask), not mkstemp's 0o600.  A folder that cannot be created or written is an
+    :class:`OutputPathError` naming ``path`` (not the temporary file)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise OutputPathError(f"{path}: cannot write there ({_why_not(path.parent, exc)})", exc) from None
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
+            os.fchmod(f.fileno(), 0o666 & ~_umask())
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(exc, OSError):
+            raise OutputPathError(f"{path}: cannot write it ({exc.strerror or exc})", exc) from None
         raise

@@ -504,8 +504,12 @@ def run_estimator(log: SensorLog | SensorLogFile, fmu_path: str | Path, paramete
     params.update(parameters or {})
     for name in params:
         if name not in mv or mv[name].causality != "parameter":
-            known = ", ".join(v.name for v in md.modelVariables if v.causality == "parameter")
-            raise EstimateError(f"FTCEKF.fmu has no parameter {name!r}; parameters: {known}")
+            import difflib
+            known = [v.name for v in md.modelVariables if v.causality == "parameter"]
+            near = difflib.get_close_matches(name, known, n=5, cutoff=0.5)
+            hint = (f"did you mean {', '.join(near)}?" if near else
+                    f"it has {len(known)} (docs/estimator-fmu.md lists them)")
+            raise EstimateError(f"FTCEKF.fmu has no parameter {name!r}; {hint}")
 
     logs: list[str] = []
     n_err = [0]
