@@ -50,8 +50,13 @@ def campaign(spec_file, out_dir, runs, workers, scheduler, resume, verify_k, fmu
     except CampaignInterrupted as exc:
         click.echo(f"ftcekf: {exc}", err=True)
         sys.exit(1)
+    from cosim.studies.campaign.store import parquet_skipped
+    skipped = parquet_skipped()
+    tables = f"{out}/runs.csv" if skipped else f"{out}/runs.parquet, {out}/runs.csv"
     click.echo(f"{o.ran} runs flown in {o.wall_time_s:.1f} s ({o.already_done} were on disk, "
-               f"{o.failed} errors) -> {out}/runs.parquet, {out}/runs.csv")
+               f"{o.failed} errors) -> {tables}")
+    if skipped:
+        click.echo(f"  {skipped}")
     code = 0
     if verify_k:
         v = verify_fmu(spec, out, verify_k, Path(fmu_dir), draws=runs, echo=click.echo)

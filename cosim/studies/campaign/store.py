@@ -135,6 +135,18 @@ def rows_to_columns(rows: list[dict]) -> dict[str, np.ndarray]:
     return cols
 
 
+def parquet_skipped() -> Optional[str]:
+    """Why runs.parquet is not written (pyarrow cannot be imported: it comes with the
+    ``campaign`` extra, not with a plain ``pip install``), or None if it is."""
+    try:
+        import pyarrow  # noqa: F401
+        import pyarrow.parquet  # noqa: F401
+    except ImportError as exc:
+        return (f"runs.parquet not written: pyarrow is not installed ({exc.name or exc}); "
+                "pip install 'ftcekf-cosim[campaign]' for it")
+    return None
+
+
 def rebuild_table(out_dir: Path) -> tuple[int, Path]:
     """Rebuild runs.parquet (if pyarrow is installed) and runs.csv from runs/*.json."""
     store = RunStore(out_dir)
@@ -159,11 +171,12 @@ def rebuild_table(out_dir: Path) -> tuple[int, Path]:
         w.writerow(out)
     atomic_write_bytes(store.dir / "runs.csv", buf.getvalue().encode())
     path = store.dir / "runs.csv"
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-    except ImportError:  # pragma: no cover - pyarrow is in the campaign/test extras
+    if parquet_skipped() is not None:
+        # no stale runs.parquet next to a runs.csv that is not its table any more
+        (store.dir / "runs.parquet").unlink(missing_ok=True)
         return len(rows), path
+    import pyarrow as pa
+    import pyarrow.parquet as pq
     table = pa.table({k: (pa.array(list(v), type=pa.string()) if v.dtype == object else pa.array(v))
                       for k, v in cols.items()}) if rows else pa.table({})
     sink = pa.BufferOutputStream()
