@@ -171,7 +171,8 @@ def ssp_s2(fmu_dir, tmp_path_factory):
 def test_ssp_archive_holds_the_ssd_the_parameter_set_and_the_four_fmus(ssp_s2, fmu_dir):
     scn, ssp = ssp_s2
     with zipfile.ZipFile(ssp) as z:
-        assert set(z.namelist()) == {"SystemStructure.ssd", SSV_MEMBER} | {f"resources/{n}.fmu" for n in NAMES}
+        # the parameters are bound on each component inside the .ssd (issue 32): no .ssv member
+        assert set(z.namelist()) == {"SystemStructure.ssd"} | {f"resources/{n}.fmu" for n in NAMES}
         for n in NAMES:
             assert z.read(f"resources/{n}.fmu") == (fmu_dir / f"{n}.fmu").read_bytes()
 
@@ -181,19 +182,21 @@ def test_ssd_and_ssv_validate_against_fmpy_xsds_and_read_back(ssp_s2, fmu_dir):
     from fmpy.ssp.ssd import read_ssd, validate_tree
     scn, ssp = ssp_s2
     with zipfile.ZipFile(ssp) as z:
-        ssd_raw, ssv_raw = z.read("SystemStructure.ssd"), z.read(SSV_MEMBER)
+        ssd_raw = z.read("SystemStructure.ssd")
     validate_tree(etree.fromstring(ssd_raw), "SystemStructureDescription.xsd")
-    validate_tree(etree.fromstring(ssv_raw), "SystemStructureParameterValues.xsd")
-    ssd = read_ssd(str(ssp))                       # validates again and reads the binding's .ssv
+    for pset in etree.fromstring(ssd_raw).iter("{http://ssp-standard.org/SSP1/SystemStructureParameterValues}"
+                                               "ParameterSet"):
+        validate_tree(pset, "SystemStructureParameterValues.xsd")       # each component's inline set
+    ssd = read_ssd(str(ssp))                       # validates again and reads the bindings
     system = ssd.system
     assert sorted(c.name for c in system.elements) == sorted(NAMES)
     expected = {(c.start_element, c.start_connector, c.end_element, c.end_connector)
                 for c in system_for(scn).connections}
     got = {(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in system.connections}
     assert got == expected and len(system.connections) == len(expected)
-    (binding,) = system.parameterBindings
-    assert binding.source == SSV_MEMBER
-    values = {p.name: (p.type, p.value) for p in binding.parameterValues[0].parameters}
+    assert not system.parameterBindings
+    values = {f"{e.name}.{p.name}": (p.type, p.value) for e in system.elements for b in e.parameterBindings
+              for ps in b.parameterValues for p in ps.parameters}
     types = {n: {v.name: v.type for v in read_model_description(str(fmu_dir / f"{n}.fmu")).modelVariables}
              for n in NAMES}
     want = scn.fmu_parameters()
@@ -238,6 +241,9 @@ def test_cli_run_of_the_ssp_writes_the_results_of_the_builtin_run(fmu_dir, tmp_p
     assert {k: v for k, v in sa.items() if k not in skip} == {k: v for k, v in sb.items() if k not in skip}
 
 
+SSD = "SystemStructure.ssd"
+
+
 def _rewrite_member(ssp: Path, out: Path, member: str, edit) -> Path:
     with zipfile.ZipFile(ssp) as zin, zipfile.ZipFile(out, "w") as zout:
         for info in zin.infolist():
@@ -252,9 +258,9 @@ def _rewrite_member(ssp: Path, out: Path, member: str, edit) -> Path:
 def test_the_parameter_set_is_what_the_run_uses(ssp_s2, fmu_dir, tmp_path):
     """Editing Sensors.seed in the .ssv changes the run into the seed-7 built-in run."""
     scn, ssp = ssp_s2
-    edited = _rewrite_member(ssp, tmp_path / "seed7.ssp", SSV_MEMBER, lambda d: re.sub(
-        rb'(name="Sensors.seed">\s*<ssv:Integer value=")1"', rb'\g<1>7"', d))
-    assert b'value="7"' in zipfile.ZipFile(edited).read(SSV_MEMBER)
+    edited = _rewrite_member(ssp, tmp_path / "seed7.ssp", SSD, lambda d: re.sub(
+        rb'(name="seed">\s*<ssv:Integer value=")1"', rb'\g<1>7"', d))
+    assert b'name="seed">\n                    <ssv:Integer value="7"' in zipfile.ZipFile(edited).read(SSD)
     c = read_ssp(edited, tmp_path / "w")
     assert c.parameters["Sensors"]["seed"] == 7 and c.scenario.seed == 7
     a = run_system(c.system, c.fmu_dir, MasterConfig(1.0), c.parameters)
@@ -275,7 +281,7 @@ def test_fmpy_own_ssp_simulator_runs_the_archive(ssp_s2):
 
 @pytest.mark.parametrize("case", ["not_zip", "zip_slip", "no_ssd", "unknown_component", "unknown_variable",
                                   "enumeration", "missing_fmu", "bad_real"])
-def test_bad_ssp_archives_give_one_line_errors(ssp_s2, tmp_path, case):
+def test_bad_ssp_archives_give_one_line_errors(ssp_s2, fmu_dir, tmp_path, case):
     _, ssp = ssp_s2
     bad = tmp_path / f"{case}.ssp"
     if case == "not_zip":
@@ -290,21 +296,23 @@ def test_bad_ssp_archives_give_one_line_errors(ssp_s2, tmp_path, case):
         _rewrite_member(ssp, bad, "SystemStructure.ssd", lambda d: None)
         needle = "has no SystemStructure.ssd"
     elif case == "unknown_component":
-        _rewrite_member(ssp, bad, SSV_MEMBER, lambda d: d.replace(b'name="Sensors.seed"', b'name="Sensorz.seed"'))
+        old = export_ssp(load_scenario("paper-s2", {"stop_time_s": 3.0}), tmp_path / "old.ssp",
+                         fmu_dir, parameters_on="system")      # the layout of before issue 32
+        _rewrite_member(old, bad, SSV_MEMBER, lambda d: d.replace(b'name="Sensors.seed"', b'name="Sensorz.seed"'))
         needle = "'Sensorz.seed': no component 'Sensorz'"
     elif case == "unknown_variable":
-        _rewrite_member(ssp, bad, SSV_MEMBER, lambda d: d.replace(b'name="Sensors.seed"', b'name="Sensors.sead"'))
+        _rewrite_member(ssp, bad, SSD, lambda d: d.replace(b'name="seed"', b'name="sead"'))
         needle = "no variable 'sead'"
     elif case == "enumeration":
-        _rewrite_member(ssp, bad, SSV_MEMBER, lambda d: re.sub(
-            rb'(name="Sensors.seed">\s*)<ssv:Integer value="1"', rb'\1<ssv:Enumeration value="a"', d))
+        _rewrite_member(ssp, bad, SSD, lambda d: re.sub(
+            rb'(name="seed">\s*)<ssv:Integer value="1"', rb'\1<ssv:Enumeration value="a"', d))
         needle = "Enumeration values are not supported"
     elif case == "missing_fmu":
         _rewrite_member(ssp, bad, "resources/SMC.fmu", lambda d: None)
         needle = "has no resources/SMC.fmu"
     else:
-        _rewrite_member(ssp, bad, SSV_MEMBER, lambda d: re.sub(
-            rb'(name="Sensors.fault_time_s">\s*<ssv:Real value=")[^"]*"', rb'\1thirty"', d))
+        _rewrite_member(ssp, bad, SSD, lambda d: re.sub(
+            rb'(name="fault_time_s">\s*<ssv:Real value=")[^"]*"', rb'\1thirty"', d))
         needle = "Real value 'thirty' is not a number"
     p = ftcekf("run", bad, "--out", tmp_path / "o")
     assert_one_line_error(p, needle)

@@ -27,8 +27,8 @@ _Q_PRESETS = ("not_optimized", "optimized")
 @click.option("--tuned", type=click.Path(dir_okay=False), default=None,
               help="Parameter override file written by `ftcekf tune`.")
 def export_ssp_cmd(scenario, out_file, fmu_dir, stop_time, seed, tuned):
-    """Write SCENARIO (default paper-s2) as an SSP 1.0 archive: the four FMUs,
-    SystemStructure.ssd and the parameter set resources/parameters.ssv."""
+    """Write SCENARIO (default paper-s2) as an SSP 1.0 archive: the four FMUs and
+    SystemStructure.ssd, each component's parameters bound on it (docs/non-python-hosts.md)."""
     from cosim.flight.runner import ensure_fmus
     from cosim.flight.scenarios import load_scenario
     from cosim.flight.ssp_export import export_ssp

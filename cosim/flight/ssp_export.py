@@ -4,11 +4,19 @@ Archive layout written by :func:`export_ssp`::
 
     SystemStructure.ssd          the four components, every connection, the
                                  stepping annotation, DefaultExperiment (the
-                                 scenario's stop time), a system-level
-                                 ParameterBinding -> resources/parameters.ssv
+                                 scenario's stop time); on each component a
+                                 ParameterBinding with its inline ParameterSet:
+                                 one ssv:Parameter per FMU parameter of the
+                                 scenario, named by the variable alone
     resources/Quadrotor.fmu, resources/Sensors.fmu, resources/FTCEKF.fmu, resources/SMC.fmu
-    resources/parameters.ssv     SSP 1.0 ParameterSet: one ssv:Parameter per FMU
-                                 parameter of the scenario, named Instance.variable
+
+Archives written before issue 32 bound one system-level resources/parameters.ssv with
+``Instance.variable`` names instead; they are still read (``parameters_on="system"``
+writes one).  libcosim (libcosimpy ``CosimExecution.from_ssp_file``) applies the
+component-level sets and ignores the system-level one.  FMPy (0.3.x) reads both with
+``fmpy.ssp.ssd.read_ssd``, but its ``simulate_ssp`` applies neither: it sets only a
+``parameter_set`` passed to it (``Instance.variable`` names) and cannot set String
+parameters, which the fault and noise settings of Sensors.fmu are; docs/estimator-fmu.md.
 
 Every component also lists its bound parameters as connectors of kind
 "parameter", so SSP tools that only look at connectors see them.  The scenario
@@ -96,14 +104,29 @@ def fmu_parameter_types(fmu_dir: Path, names) -> dict[str, dict[str, tuple[str, 
 def parameter_set_xml(parameters: dict[str, dict[str, Any]],
                       types: dict[str, dict[str, tuple[str, Optional[str]]]],
                       name: str = "parameters") -> bytes:
-    """SSP 1.0 ParameterValues (.ssv) bytes: one ssv:Parameter per value.
+    """SSP 1.0 ParameterValues (.ssv) bytes: one ssv:Parameter per value, named
+    ``Instance.variable`` (a system-level parameter set; the archives of before issue 32).
 
     ``types`` maps each instance to {parameter: (FMI type, unit)}; a parameter
     the FMU does not have, or a value of the wrong type, raises SspError.
     """
+    root = parameter_set_element(parameters, types, name)
+    ET.indent(root)
+    buf = io.BytesIO()
+    ET.ElementTree(root).write(buf, encoding="utf-8", xml_declaration=True)
+    return buf.getvalue()
+
+
+def parameter_set_element(parameters: dict[str, dict[str, Any]],
+                          types: dict[str, dict[str, tuple[str, Optional[str]]]],
+                          name: str = "parameters", prefixed: bool = True) -> ET.Element:
+    """The ssv:ParameterSet element of :func:`parameter_set_xml`; ``prefixed`` False names
+    the parameters by their variable alone (one component's set, bound on that component)."""
     from fmi_support.slave_base import UNIT_BASES
     for pre, uri in NS.items():
         ET.register_namespace(pre, uri)
+    if not prefixed and len(parameters) > 1:
+        raise SspError(f"parameter set {name}: unprefixed names need one component, got {', '.join(parameters)}")
     root = ET.Element(_q("ssv:ParameterSet"), {"version": "1.0", "name": name,
                                                 "generationTool": "ftcekf-cosim"})
     params = ET.SubElement(root, _q("ssv:Parameters"))
@@ -117,7 +140,7 @@ def parameter_set_xml(parameters: dict[str, dict[str, Any]],
                 raise SspError(f"parameter {inst}.{var}: the FMU has no such parameter; "
                                f"parameters: {', '.join(known)}")
             typ, unit = known[var]
-            pe = ET.SubElement(params, _q("ssv:Parameter"), {"name": f"{inst}.{var}"})
+            pe = ET.SubElement(params, _q("ssv:Parameter"), {"name": f"{inst}.{var}" if prefixed else var})
             where = f"parameter {inst}.{var}"
             if typ == "Real":
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -146,10 +169,7 @@ def parameter_set_xml(parameters: dict[str, dict[str, Any]],
         for u in sorted(units):
             un = ET.SubElement(ue, _q("ssc:Unit"), {"name": u})
             ET.SubElement(un, _q("ssc:BaseUnit"), {k: str(v) for k, v in UNIT_BASES.get(u, {}).items()})
-    ET.indent(root)
-    buf = io.BytesIO()
-    ET.ElementTree(root).write(buf, encoding="utf-8", xml_declaration=True)
-    return buf.getvalue()
+    return root
 
 
 def parse_parameter_set(data: bytes, where: str, prefix: str = "") -> list[tuple[str, Any]]:
@@ -215,13 +235,30 @@ def _system_with_parameter_connectors(desc: SystemDescription, parameters, types
     return replace(desc, components=tuple(comps))
 
 
-def ssd_xml(desc: SystemDescription, scn: Scenario, parameter_set: str = SSV_MEMBER) -> bytes:
+def ssd_xml(desc: SystemDescription, scn: Scenario, parameter_set: Optional[str] = None,
+            component_sets: Optional[dict[str, ET.Element]] = None) -> bytes:
     """SystemStructure.ssd of an .ssp: cosim.fmi.system.to_ssd_xml plus the
-    scenario's algorithm in the stepping annotation and the scenario annotation."""
+    scenario's algorithm in the stepping annotation and the scenario annotation.
+
+    ``component_sets`` {instance: ssv:ParameterSet} are bound on their component, inline
+    (``ssd:Component/ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues``), the
+    form libcosim and FMPy's reader take; ``parameter_set`` (a member name) binds a
+    system-level set, as the archives of before issue 32 did."""
     raw = to_ssd_xml(desc, parameter_set=parameter_set)
     for pre, uri in NS.items():
         ET.register_namespace(pre, uri)
     root = ET.fromstring(raw)
+    for comp in root.findall("ssd:System/ssd:Elements/ssd:Component", NS):
+        pset = (component_sets or {}).get(comp.get("name"))
+        if pset is None:
+            continue
+        binding = ET.Element(_q("ssd:ParameterBindings"))
+        values = ET.SubElement(ET.SubElement(binding, _q("ssd:ParameterBinding"), {"type": PARAMETER_SET_TYPE}),
+                               _q("ssd:ParameterValues"))
+        values.append(pset)
+        # after the connectors (ssd:TElement: Connectors, ElementGeometry, ParameterBindings, ...)
+        after = [i for i, e in enumerate(comp) if e.tag in (_q("ssd:Connectors"), _q("ssd:ElementGeometry"))]
+        comp.insert(after[-1] + 1 if after else 0, binding)
     anns = root.find("ssd:System/ssd:Annotations", NS)
     for ann in anns.findall("ssc:Annotation", NS):
         if ann.get("type") == ORDER_ANNOTATION:
@@ -235,8 +272,17 @@ def ssd_xml(desc: SystemDescription, scn: Scenario, parameter_set: str = SSV_MEM
     return buf.getvalue()
 
 
-def export_ssp(scn: Scenario, out: Path, fmu_dir: Path, system: SystemDescription | None = None) -> Path:
-    """Write ``out`` (.ssp) for scenario ``scn`` with the FMUs of ``fmu_dir``."""
+def export_ssp(scn: Scenario, out: Path, fmu_dir: Path, system: SystemDescription | None = None,
+               parameters_on: str = "components") -> Path:
+    """Write ``out`` (.ssp) for scenario ``scn`` with the FMUs of ``fmu_dir``.
+
+    ``parameters_on``: "components" (the default since issue 32) binds each component's
+    parameters on that component, inline and unprefixed, which libcosim applies; "system"
+    writes the layout of before, one system-level resources/parameters.ssv with
+    ``Instance.variable`` names, which libcosim ignores (kept to test that such archives
+    are still read)."""
+    if parameters_on not in ("components", "system"):
+        raise ValueError(f"parameters_on must be 'components' or 'system', got {parameters_on!r}")
     from cosim.flight.runner import system_for
     out = Path(out)
     if out.suffix != ".ssp":
@@ -247,13 +293,18 @@ def export_ssp(scn: Scenario, out: Path, fmu_dir: Path, system: SystemDescriptio
     types = fmu_parameter_types(fmu_dir, names)
     by_inst = {c.name: types[c.fmu_file[:-4]] for c in desc.components}
     params = scn.fmu_parameters()
-    ssv = parameter_set_xml(params, by_inst, name=scn.name)
     desc = _system_with_parameter_connectors(desc, params, by_inst)
-    ssd = ssd_xml(desc, scn)
+    if parameters_on == "components":
+        sets = {inst: parameter_set_element({inst: vals}, by_inst, name=inst, prefixed=False)
+                for inst, vals in params.items() if vals}
+        ssd, ssv = ssd_xml(desc, scn, component_sets=sets), None
+    else:
+        ssd, ssv = ssd_xml(desc, scn, parameter_set=SSV_MEMBER), parameter_set_xml(params, by_inst, name=scn.name)
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         zf.writestr("SystemStructure.ssd", ssd)
-        zf.writestr(SSV_MEMBER, ssv)
+        if ssv is not None:
+            zf.writestr(SSV_MEMBER, ssv)
         for src in sorted({c.source for c in desc.components}):
             fmu = Path(fmu_dir) / PurePosixPath(src).name
             if not fmu.exists():
@@ -354,12 +405,18 @@ def _scenario_of(root: ET.Element, ssp: Path, desc: SystemDescription, params: d
                 meta = json.loads(se.text or "{}") if se is not None else {}
             except json.JSONDecodeError as exc:
                 raise SspError(f"{ssp}: {SCENARIO_ANNOTATION} annotation is not JSON: {exc}") from None
-    allowed = {f.name for f in fields(Scenario)} - {"fault", "parameters"}
+    allowed = {f.name for f in fields(Scenario)} - {"fault", "extra_faults", "parameters"}
     base = {k: v for k, v in meta.items() if k in allowed}
+    fault_fields = {f.name for f in fields(FaultConfig)}
     fault = meta.get("fault") if isinstance(meta.get("fault"), dict) else {}
-    fault = {k: v for k, v in fault.items() if k in {f.name for f in fields(FaultConfig)}}
+    fault = {k: v for k, v in fault.items() if k in fault_fields}
+    extra = meta.get("extra_faults") or []
+    if not isinstance(extra, list) or not all(isinstance(g, dict) for g in extra):
+        raise SspError(f"{ssp}: {SCENARIO_ANNOTATION} annotation: extra_faults must be a list of fault tables")
     try:
-        scn = Scenario(**{"name": ssp.stem, **base}, fault=FaultConfig(**fault))
+        # the second and later [[fault]] tables, as FaultConfig like the first (issue 32, item 2)
+        extra_faults = tuple(FaultConfig(**{k: v for k, v in g.items() if k in fault_fields}) for g in extra)
+        scn = Scenario(**{"name": ssp.stem, **base}, fault=FaultConfig(**fault), extra_faults=extra_faults)
     except TypeError as exc:
         raise SspError(f"{ssp}: {SCENARIO_ANNOTATION} annotation: {exc}") from None
     # the .ssv is authoritative: refresh the fields it determines (if they are valid values)
