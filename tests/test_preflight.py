@@ -120,7 +120,7 @@ def test_table_larger_than_the_free_space_is_refused_before_the_first_step(tmp_p
                         str(fmu_dir)], capture_output=True, text=True, cwd=REPO, env=env, timeout=600)
     assert_one_line_error(p, f"--out {out}: results.csv of 20001 rows x", "columns may take up to",
                           "MB, its disk has 1.0 MB free")
-    assert list(out.iterdir()) == []                 # no partial file, nothing flown
+    assert not out.exists()              # nothing flown, the folder it made removed (issue 32, item 11)
     assert "paper-s2:" not in p.stdout and "step/s" not in p.stderr
 
 
@@ -132,7 +132,8 @@ def test_small_disk_exits_2_before_flying(disk, fmu_dir):
     else:
         with pytest.raises(OutputError, match="results.csv of 20001 rows .* its disk has 1.0 MB free"):
             run_scenario(load_scenario("paper-s2"), disk.path / "o", fmu_dir, progress=False)
-    assert list((disk.path / "o").iterdir()) == []
+    # nothing flown; the command removes the folder it made (issue 32, item 11), the library call not
+    assert not (disk.path / "o").exists() or list((disk.path / "o").iterdir()) == []
 
 
 # ------------------------------------------------------------------ the disk fills while flying

@@ -330,7 +330,7 @@ def test_sigint_in_process_stops_between_steps(fmu_dir, private_tmp):
 
 def _start_run(out: Path, fmu_dir: Path, env: dict):
     p = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", "paper-s2", "--out", str(out),
-                          "--fmu-dir", str(fmu_dir)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          "--fmu-dir", str(fmu_dir), "--force"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, env=env, cwd=REPO,
                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     err: list[str] = []

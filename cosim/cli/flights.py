@@ -43,10 +43,24 @@ def build(out_dir, force, write_ssd):
               help="Parameter override file written by `ftcekf tune`.")
 @click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
               help="Sensors/FTCEKF parameter file written by `ftcekf calibrate`.")
-def run(scenario, out_dir, stop_time, seed, fmu_dir, tuned, params_file):
-    """Fly one SCENARIO (paper-s1, paper-s2, ..., a .toml file, or an .ssp archive) through the FMUs."""
-    if scenario.endswith(".ssp"):  # the system, parameters and FMUs of an `ftcekf export-ssp` archive
-        sys.exit(run_ssp_command(scenario, out_dir, stop_time, seed, tuned))
+@click.option("--force", is_flag=True,
+              help="Replace the results.csv and summary.json of an earlier run in --out "
+                   "(without it such a folder is refused).")
+def run(scenario, out_dir, stop_time, seed, fmu_dir, tuned, params_file, force):
+    """Fly one SCENARIO through the FMUs: a built-in scenario, a .toml scenario file
+    (docs: cosim/flight/scenarios.py) or an .ssp archive written by `ftcekf export-ssp`.
+    Writes OUT/results.csv and OUT/summary.json."""
+    from cosim.flight.results import check_no_results, removed_if_left_empty
+    check_no_results(Path(out_dir), force)
+    with removed_if_left_empty(Path(out_dir)):
+        if scenario.endswith(".ssp"):  # the system, parameters and FMUs of an `ftcekf export-ssp` archive
+            code = run_ssp_command(scenario, out_dir, stop_time, seed, tuned)
+        else:
+            code = _run_scenario_command(scenario, out_dir, stop_time, seed, fmu_dir, tuned, params_file)
+    sys.exit(code)
+
+
+def _run_scenario_command(scenario, out_dir, stop_time, seed, fmu_dir, tuned, params_file) -> int:
     from cosim.flight.runner import ensure_fmus, preflight, run_scenario
     from cosim.flight.scenarios import load_scenario
     scn = load_scenario(scenario, overrides(stop_time, seed))
@@ -59,7 +73,7 @@ def run(scenario, out_dir, stop_time, seed, fmu_dir, tuned, params_file):
     ensure_fmus(Path(fmu_dir), echo=click.echo)
     s = run_scenario(scn, Path(out_dir), Path(fmu_dir))
     print_summary(s, out_dir)
-    sys.exit(0 if s["completed"] else 1)
+    return 0 if s["completed"] else 1
 
 
 @main.command()

@@ -57,12 +57,18 @@ def export_ssp_cmd(scenario, out_file, fmu_dir, stop_time, seed, tuned):
               help="Process noise Q of Table 5.")
 @click.option("--set", "assignments", multiple=True, metavar="NAME=VALUE",
               help="Any other FTCEKF.fmu parameter (repeatable), e.g. --set detector_mode=paper.")
-@click.option("--quiet", is_flag=True, help="Do not print the FMU's warnings.")
+@click.option("--quiet", is_flag=True, help="Do not print the FMU's warnings nor the progress bar.")
 @click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
               help="Parameter file written by `ftcekf calibrate` (its [parameters.FTCEKF], before --set).")
 def estimate(log_file, out_file, fmu_dir, mode, q_preset, assignments, quiet, params_file):
     """Feed a recorded sensor LOG.csv through FTCEKF.fmu alone; write the estimates,
     standard deviations, fault flag and active mode per sample (docs/estimator-fmu.md)."""
+    from cosim.flight.results import removed_if_left_empty
+    with removed_if_left_empty(Path(out_file).parent):    # not left behind by an error below
+        _estimate(log_file, out_file, fmu_dir, mode, q_preset, assignments, quiet, params_file)
+
+
+def _estimate(log_file, out_file, fmu_dir, mode, q_preset, assignments, quiet, params_file):
     from cosim.fmi.build import build_all
     from cosim.flight.results import check_writable_dir
     from cosim.studies.estimate import estimate_to_file, parse_assignments, scan_sensor_log
@@ -84,7 +90,21 @@ def estimate(log_file, out_file, fmu_dir, mode, q_preset, assignments, quiet, pa
     build_all(Path(fmu_dir), names=["FTCEKF"], progress=lambda n: click.echo(f"built {fmu_dir}/{n}.fmu"))
     # warnings (e.g. a skipped non-finite reading) as they come; errors end up in the one-line message
     sink = None if quiet else (lambda line: click.echo(line, err=True) if line.startswith("[warning]") else None)
-    res = estimate_to_file(log, out_file, Path(fmu_dir) / "FTCEKF.fmu", params, log_sink=sink)
+    from tqdm import tqdm
+    bar = None
+
+    def progress(n_rows):
+        nonlocal bar
+        if bar is None:            # at the first block, so that set-up errors print alone
+            bar = tqdm(total=len(log), desc=Path(log_file).name, unit="sample", mininterval=0.5,
+                       leave=True, disable=quiet)
+        bar.update(n_rows)
+    try:
+        res = estimate_to_file(log, out_file, Path(fmu_dir) / "FTCEKF.fmu", params, log_sink=sink,
+                               progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
     det = (f", gyro fault declared at t = {res.detection_time_s:.6g} s"
            if res.detection_time_s is not None else "")
     click.echo(f"{log_file}: {res.n_rows} of {len(log)} samples (h = {log.step_s:g} s) -> {out_file}{det}")

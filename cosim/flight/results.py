@@ -26,6 +26,7 @@ the complete summary.json that describes it (:func:`check_pair`).
 """
 from __future__ import annotations
 
+import contextlib
 import errno
 import io
 import json
@@ -459,6 +460,49 @@ def check_out_dir(out_dir: Path) -> Path:
     out = check_writable_dir(out_dir)
     check_no_partial(out / PARTIAL_NAME, f"--out {out}")
     return out
+
+
+def check_no_results(out_dir: Path, force: bool = False) -> None:
+    """OutputError if ``out_dir`` holds the results of an earlier run, finished or
+    interrupted (results.csv or summary.json), unless ``force``: a new run into it would
+    replace them without a word (issue 32, item 9).  A results.partial.csv is refused
+    by :func:`check_out_dir`, ``force`` or not: those rows are never deleted."""
+    out = Path(out_dir)
+    check_no_partial(out / PARTIAL_NAME, f"--out {out}")      # the stronger refusal first
+    held = [n for n in (RESULTS_NAME, SUMMARY_NAME) if (out / n).exists()]
+    if held and not force:
+        what = ""
+        try:
+            s = json.loads((out / SUMMARY_NAME).read_text())
+            state = ("interrupted" if s.get("interrupted") else
+                     "finished" if s.get("completed") else "ended early")
+            what = f" ({s.get('scenario')!s}, {state} at t = {s.get('end_time_s')} s)"
+        except (OSError, ValueError, AttributeError):
+            pass
+        raise OutputError(f"--out {out}: holds {' and '.join(held)} of an earlier run{what}; "
+                          "use --force to replace them, or another --out")
+
+
+@contextlib.contextmanager
+def removed_if_left_empty(folder: Path):
+    """Remove the folders of ``folder``'s path that did not exist on entry if the block
+    raises and leaves them empty (an --out made by the checks of a run that then failed
+    as its FMUs started: issue 32, item 11).  A folder that holds anything is kept."""
+    folder = Path(folder).absolute()
+    new = []
+    p = folder
+    while not p.exists() and p != p.parent:
+        new.append(p)
+        p = p.parent
+    try:
+        yield folder
+    except BaseException:
+        for d in new:                       # the deepest first
+            try:
+                d.rmdir()
+            except OSError:
+                break
+        raise
 
 
 def check_writable_dir(folder: Path, what: str = "--out") -> Path:

@@ -676,14 +676,16 @@ ESTIMATE_VALUE_BYTES = 25
 
 def estimate_to_file(log: SensorLogFile, out_file: str | Path, fmu_path: str | Path,
                      parameters: Optional[dict] = None,
-                     log_sink: Optional[Callable[[str], None]] = None) -> EstimateResult:
+                     log_sink: Optional[Callable[[str], None]] = None,
+                     progress: Optional[Callable[[int], None]] = None) -> EstimateResult:
     """``ftcekf estimate``: the estimates of ``log`` streamed to ``out_file`` in
     constant memory.  Before the first step: the folder of ``out_file`` is
     writable, no ``<out>.partial`` of an unfinished run is there, the file fits
     the free space.  The rows go to ``<out>.partial`` (fsync'ed block by
     block), renamed to ``out_file`` at the end, also when the FMU ends the run
     early (every row computed is kept).  If the disk fills, the partial file is
-    kept (cut back to whole rows) and the result says so (``completed`` False)."""
+    kept (cut back to whole rows) and the result says so (``completed`` False).
+    ``progress`` is called with the number of rows of each block written."""
     from cosim.flight.results import (CsvChunkWriter, OutputError, check_free_space, check_no_partial,
                                       check_writable_dir)
     from cosim.fmi.archive import fsync_folder
@@ -708,6 +710,8 @@ def estimate_to_file(log: SensorLogFile, out_file: str | Path, fmu_path: str | P
             except OSError as exc:
                 self.error = exc
                 raise
+            if progress is not None:
+                progress(len(block))
 
     sink = _Sink()
     try:
