@@ -63,10 +63,11 @@ def test_transitions_of_a_hand_made_table():
         {"sensor": "gps_pos", "time_s": 20.0, "test": "stuck"},       # one row long
         {"sensor": "gps_pos", "time_s": 25.5, "test": "nonfinite"},
     ]
+    # a clearing names the test that cleared it (the re-admission) and the declaration's (issue 32)
     assert got["faults_cleared"] == [
-        {"sensor": "mag", "time_s": 0.5, "test": "undefined"},
-        {"sensor": "gps_pos", "time_s": 13.92, "test": "nis_upper"},
-        {"sensor": "gps_pos", "time_s": 20.01, "test": "stuck"},
+        {"sensor": "mag", "time_s": 0.5, "test": "readmission", "declared_by": "undefined"},
+        {"sensor": "gps_pos", "time_s": 13.92, "test": "readmission", "declared_by": "nis_upper"},
+        {"sensor": "gps_pos", "time_s": 20.01, "test": "readmission", "declared_by": "stuck"},
     ]
     # detection_time_s keeps its meaning: the gyro detector's fault_flag, here never set
     s = summarize(Table(cols, d), 30.0)
@@ -143,6 +144,20 @@ def test_gps_dropouts_declared_and_cleared_through_the_fmus(fmu_dir, tmp_path):
     f = tab["FTCEKF.fault_gps_pos"]
     i = int(np.argmax(tab.t >= dec[0]["time_s"] - 1e-9))
     assert f[i] == 1 and f[i - 1] == 0
-    for e in dec + clr:
-        verb = "declared faulty" if e in dec else "cleared (re-admitted)"
-        assert f"gps_pos {verb} at t = {e['time_s']:.2f} s (test: {e['test']})" in r.output
+    for e in dec:
+        assert f"gps_pos declared faulty at t = {e['time_s']:.2f} s (test: {e['test']})" in r.output
+    for e in clr:
+        assert (f"gps_pos cleared (re-admitted) at t = {e['time_s']:.2f} s (test: readmission; "
+                f"declared by {e['declared_by']})") in r.output
+
+
+def test_the_gyro_declaration_is_printed_once(fmu_dir, tmp_path):
+    """``ftcekf run`` printed the gyro detector's declaration and then the gyro's event: twice
+    (issue 32, item 14)."""
+    from click.testing import CliRunner
+    from cosim.cli import main
+    r = CliRunner().invoke(main, ["run", "paper-s2", "--stop-time", "31", "--out", str(tmp_path / "o"),
+                                  "--fmu-dir", str(fmu_dir)])
+    assert r.exit_code == 0, r.output
+    lines = [ln for ln in r.output.splitlines() if "declared" in ln]
+    assert lines == ["  gyro declared faulty at t = 30.04 s (test: stuck)"], r.output

@@ -154,10 +154,16 @@ def print_summary(s: dict, out_dir) -> None:
         if v["roll"] is not None:
             click.echo(f"  RMSE {w:8s} roll {v['roll']:.3f}  pitch {v['pitch']:.3f}  "
                        f"yaw {v['yaw']:.3f}  magnitude {v['magnitude']:.3f} deg")
-    if s.get("detection_time_s") is not None:
-        click.echo(f"  fault declared at t = {s['detection_time_s']:.2f} s")
-    events = sorted([(e["time_s"], 0, e) for e in s.get("faults_declared") or ()]
+    det = s.get("detection_time_s")
+    declared = s.get("faults_declared") or ()
+    # the gyro detector's declaration is printed once: as the gyro's event when it is one
+    if det is not None and not any(e["sensor"] == "gyro" and abs(e["time_s"] - det) < 1e-9 for e in declared):
+        click.echo(f"  fault declared at t = {det:.2f} s")
+    events = sorted([(e["time_s"], 0, e) for e in declared]
                     + [(e["time_s"], 1, e) for e in s.get("faults_cleared") or ()], key=lambda x: x[:2])
     for t, cleared, e in events:
-        what = "cleared (re-admitted)" if cleared else "declared faulty"
-        click.echo(f"  {e['sensor']} {what} at t = {t:.2f} s (test: {e['test'] or 'n/a'})")
+        if cleared:
+            by = f"; declared by {e['declared_by']}" if e.get("declared_by") else ""
+            click.echo(f"  {e['sensor']} cleared (re-admitted) at t = {t:.2f} s (test: {e['test'] or 'n/a'}{by})")
+        else:
+            click.echo(f"  {e['sensor']} declared faulty at t = {t:.2f} s (test: {e['test'] or 'n/a'})")

@@ -713,14 +713,22 @@ def _test_name(code: float) -> str:
     return FAULT_TESTS[i] if 0 <= i < len(FAULT_TESTS) else f"code {i}"
 
 
+#: The test that clears a declared sensor (``faults_cleared``'s "test"): the monitor's
+#: re-admission, every test passing for ``readmit_<sensor>_s`` (doubled at each new declaration).
+CLEARING_TEST = "readmission"
+
+
 class FaultTransitions:
     """``faults_declared`` / ``faults_cleared`` of summary.json from the rows as they pass.
 
     A declaration is a row where ``<estimator>.fault_<sensor>`` is 1 (> 0.5) and the row
     before was 0 (the first row counts as following a 0); a clearing is a row where it
-    is 0 after a 1.  Each is ``{"sensor", "time_s" [s], "test"}``, ``test`` being
-    FAULT_TESTS[``fault_test_<sensor>``] on the declaring row (a clearing repeats the
-    test of the declaration it ends; None for a table without the test column).  The lists are in time order, sensors of one
+    is 0 after a 1.  A declaration is ``{"sensor", "time_s" [s], "test"}``, ``test`` being
+    FAULT_TESTS[``fault_test_<sensor>``] on the declaring row (None for a table without
+    the test column).  A clearing is ``{"sensor", "time_s" [s], "test", "declared_by"}``:
+    ``test`` is the one that cleared it, :data:`CLEARING_TEST` (the monitor's re-admission:
+    every test passed for the re-admission time), ``declared_by`` the test of the
+    declaration it ends.  The lists are in time order, sensors of one
     row in :data:`FAULT_SENSORS` order; the same whichever blocks the rows come in."""
 
     def __init__(self, columns, estimator: str = "FTCEKF"):
@@ -760,9 +768,10 @@ class FaultTransitions:
             self._prev[n] = bool(on[-1])
 
     def result(self) -> dict:
-        def out(events):
-            return [{"sensor": s, "time_s": ts, "test": test} for ts, _, s, test in sorted(events)]
-        return {"faults_declared": out(self._declared), "faults_cleared": out(self._cleared)}
+        declared = [{"sensor": s, "time_s": ts, "test": test} for ts, _, s, test in sorted(self._declared)]
+        cleared = [{"sensor": s, "time_s": ts, "test": CLEARING_TEST, "declared_by": test}
+                   for ts, _, s, test in sorted(self._cleared)]
+        return {"faults_declared": declared, "faults_cleared": cleared}
 
 
 def fault_transitions(tab: Table, estimator: str = "FTCEKF") -> dict:
