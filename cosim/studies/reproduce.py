@@ -153,6 +153,10 @@ def load_run(run_dir: Path):
     return Table(cols, data), summary
 
 
+class NoResultsError(ValueError):
+    """A folder holds neither a `ftcekf reproduce` result nor a `ftcekf run` flight (exit 2)."""
+
+
 def _runs(out_dir: Path) -> dict:
     runs = {}
     for name in SCENARIOS:
@@ -160,8 +164,104 @@ def _runs(out_dir: Path) -> dict:
         if (d / "results.csv").exists() and (d / "summary.json").exists():
             runs[name] = load_run(d)
     if not runs:
-        raise FileNotFoundError(str(out_dir / "paper-s1" / "results.csv"))
+        raise NoResultsError(f"{out_dir}: no results to report: neither a `ftcekf run` folder "
+                             f"(results.csv or results.partial.csv) nor a `ftcekf reproduce` folder "
+                             f"({', '.join(f'{n}/results.csv' for n in SCENARIOS[:2])}, ...)")
     return runs
+
+
+def load_flight(run_dir: Path):
+    """The table and summary of one `ftcekf run` folder, whatever it holds: results.csv with
+    its summary.json, results.csv alone, or the results.partial.csv of a run that was killed
+    (its summary then made from the rows).  (None, None) if it holds no table."""
+    from cosim.flight.results import PARTIAL_NAME, RESULTS_NAME, SUMMARY_NAME
+    d = Path(run_dir)
+    for name in (RESULTS_NAME, PARTIAL_NAME):
+        if (d / name).is_file():
+            cols, data = read_csv(d / name)
+            tab = Table(cols, data)
+            try:
+                s = json.loads((d / SUMMARY_NAME).read_text()) if name == RESULTS_NAME else {}
+            except (OSError, ValueError):
+                s = {}
+            if name == PARTIAL_NAME:
+                s.setdefault("completed", False)
+                s.setdefault("end_reason", f"{PARTIAL_NAME}: the run did not finish (no summary.json)")
+            s.setdefault("scenario", d.name)
+            s["results_file"] = name
+            return tab, s
+    return None, None
+
+
+def write_flight_report(run_dir: Path, echo: Callable[[str], None] = lambda s: None) -> Path:
+    """`ftcekf report DIR` on a `ftcekf run` folder: that flight's figures (the attitude, the
+    errors, the rates, the trajectory and, when it has the gyro detector's columns, the
+    detector) in DIR/figures and DIR/report.md with its numbers, recomputed from the table.
+    ReportError (after writing report.md) if a figure could not be drawn."""
+    d = Path(run_dir)
+    tab, s = load_flight(d)
+    if tab is None:
+        raise NoResultsError(f"{d}: no results.csv or results.partial.csv to report")
+    s = {**s, **summarize(tab, s.get("fault_time_s"))}
+    plt = pyplot()
+    fig_dir = d / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    made, failed = [], {}
+    have = set(tab.columns)
+
+    def draw(name, need, fn, *args):
+        if not set(need) <= have:
+            return
+        try:
+            fn(plt, *args, fig_dir / name)
+            made.append(name)
+        except Exception as exc:                    # recorded, reported, exit code 1
+            plt.close("all")
+            (fig_dir / name).unlink(missing_ok=True)
+            failed[name] = f"{type(exc).__name__}: {exc}"
+
+    title = s.get("scenario", d.name)
+    for var in ("phi", "theta", "psi"):
+        draw(f"{var}.png", (f"Quadrotor.{var}", f"FTCEKF.{var}_hat"), _angle_fig, tab, s, var, f"{var}, {title}")
+    draw("attitude_error.png", ("FTCEKF.phi_hat", "FTCEKF.theta_hat", "FTCEKF.psi_hat"), _error_fig, tab, s,
+         f"Attitude estimation errors, {title}")
+    draw("detector.png", ("FTCEKF.detector_statistic",), _detector_fig, tab, s)
+    draw("rates.png", ("FTCEKF.phi_dot_hat", "Quadrotor.phi_dot"), _rates_fig, tab, s)
+    draw("trajectory.png", ("Quadrotor.x", "FTCEKF.x_hat"), _trajectory_fig, tab, s)
+    L = [f"# Flight {title}", "",
+         f"Re-drawn by `ftcekf report` from `{s['results_file']}` in this folder; every number below is "
+         "recomputed from that table. Angles in degrees, positions in metres, times in seconds.", ""]
+    state = "completed" if s.get("completed") else "ended early"
+    if s.get("interrupted"):
+        state = "interrupted (Ctrl-C)"
+    L.append(f"- outcome: {state} at t = {_f(s.get('end_time_s'), 2)} s"
+             + (f" ({s['end_reason']})" if not s.get("completed") and s.get("end_reason") else ""))
+    L.append(f"- fault at: {_f(s.get('fault_time_s'), 2)} s; gyro detector declared at: "
+             f"{_f(s.get('detection_time_s'), 2)} s")
+    for what, key in (("declared", "faults_declared"), ("cleared", "faults_cleared")):
+        ev = s.get(key) or []
+        if ev:
+            L.append(f"- sensors {what}: " + ", ".join(f"{e['sensor']} at {e['time_s']:.2f} s ({e['test']})"
+                                                      for e in ev))
+    L.append(f"- final position: {_vec(s.get('final_position_m'))} m, estimated "
+             f"{_vec(s.get('final_estimated_position_m'))} m")
+    L += ["", "## Attitude RMSE", "", "| window | roll | pitch | yaw | magnitude |", "|---|---|---|---|---|"]
+    for w, v in (s.get("rmse_deg") or {}).items():
+        star = "*" if v.get("partial_to_s") is not None else ""
+        L.append(f"| {w} | " + " | ".join(_f(v.get(k)) + star for k in ("roll", "pitch", "yaw", "magnitude")) + " |")
+    L += ["", "A value marked \\* is over the part flown: the flight ended inside the window.", "", "## Figures", ""]
+    L += [f"- `figures/{n}`" for n in made] or ["(none could be drawn)"]
+    if failed:
+        L += ["", "Not drawn: " + "; ".join(f"{k}: {v}" for k, v in failed.items())]
+    from cosim.fmi.archive import atomic_write_bytes
+    path = d / "report.md"
+    atomic_write_bytes(path, ("\n".join(L) + "\n").encode())
+    for n in made:
+        echo(f"wrote {fig_dir / n}")
+    if failed:
+        raise ReportError(f"{path} written, but {len(failed)} figure(s) could not be drawn: "
+                          + "; ".join(f"{k}: {v}" for k, v in failed.items()))
+    return path
 
 
 def _beyond_runs(out_dir: Path) -> dict:
@@ -344,25 +444,27 @@ def _angle_fig(plt, tab, summary, var, title, path):
 
 
 def _error_fig(plt, tab, summary, title, path):
-    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 5.6), sharex=True,
-                               gridspec_kw={"height_ratios": [1, 1.4]})
+    # the zoom panel has its own time axis: it shows t >= 3 s only, as its title says
+    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 5.6), gridspec_kw={"height_ratios": [1, 1.4]})
     t = tab.t
     errs = {}
     for label, var, c in (("roll", "phi", "tab:blue"), ("pitch", "theta", "tab:orange"),
                           ("yaw", "psi", "tab:green")):
         errs[label] = (np.degrees(wrap(tab[f"FTCEKF.{var}_hat"] - tab[f"Quadrotor.{var}"])), c)
-    for ax in (a, b):
+    late = t >= 3.0
+    for ax, rows in ((a, np.ones_like(late)), (b, late)):
         for label, (e, c) in errs.items():
-            ax.plot(t, e, lw=0.7, color=c, label=f"{label} error")
+            ax.plot(t[rows], e[rows], lw=0.7, color=c, label=f"{label} error")
         _fault_line(ax, summary.get("fault_time_s"), summary.get("detection_time_s"))
         ax.set_ylabel("estimated - true [deg]")
+        ax.set_xlabel("time [s]")
     a.set_title(title + ": full scale (convergence from the -60 deg yaw error of X0)" + _ended_note(summary),
                 fontsize=10)
-    late = t >= 3.0
     lim = _finite_lim(np.concatenate([e[late] for e, _ in errs.values()]), 2.0, 90.0) if late.any() else 2.0
     b.set_ylim(-lim, lim)
+    if late.any():
+        b.set_xlim(3.0, max(float(t[late][-1]), 3.0 + 1e-6))
     b.set_title(f"zoom: t >= 3 s, +-{lim:.1f} deg")
-    b.set_xlabel("time [s]")
     a.legend(loc="lower right", ncol=3, fontsize=8)
     save_figure(fig, path)
 
@@ -630,8 +732,13 @@ def write_report(out_dir: Path, echo: Callable[[str], None] = lambda s: None) ->
     """Draw the figures and write report.md and report_numbers.json from the results in
     out_dir, whatever the runs' outcome (crashed, undetected, NaN).  Raises
     :class:`ReportError` (after writing report.md) if a figure could not be drawn,
-    FileNotFoundError if out_dir holds none of the runs."""
+    :class:`NoResultsError` if out_dir holds none of the runs.  A `ftcekf run` folder (its
+    results.csv or results.partial.csv at the top) gets :func:`write_flight_report`."""
     out_dir = Path(out_dir)
+    from cosim.flight.results import PARTIAL_NAME, RESULTS_NAME
+    if not any((out_dir / n / "results.csv").exists() for n in SCENARIOS) and \
+            any((out_dir / n).is_file() for n in (RESULTS_NAME, PARTIAL_NAME)):
+        return write_flight_report(out_dir, echo)           # a `ftcekf run` folder
     # the figures, like the numbers, from the tables: each summary's metrics recomputed
     runs = {k: (tab, {**s, **summarize(tab, s.get("fault_time_s"))}) for k, (tab, s) in _runs(out_dir).items()}
     beyond = _beyond_runs(out_dir)
@@ -856,10 +963,30 @@ def differences(nums: dict, runs: dict, labels: dict | None = None) -> list[str]
         "explain, is a 'gyro reads near zero' test that would also fire in hover. The paper-mode detector "
         "is implemented as printed (detector_mode = \"paper\") for comparison.")
     P.append("")
-    P.append(
-        "**Final position.** The paper quotes a final position of about (-0.6, -1.9, 60) m, but the Table 3 "
-        "reference z = t reaches 200 m at t = 200 s, and x, y = 2 sin, 2 cos (0.3 pi t) return to (0, 2) m at "
-        "every multiple of 20/3 s. Our final position is the Table 3 reference at the final time (to the "
-        "tracking error); the paper's figures are consistent with a shorter flight or a different "
-        "reference.")
+    P.extend(_final_position_paragraph(nums))
     return P
+
+
+def _final_position_paragraph(nums: dict) -> list[str]:
+    """The paper's final position against ours, for the flight length actually flown (a
+    shorter --stop-time is not argued about as if it were the paper's 200 s)."""
+    key = next((k for k in ("paper-s2", "paper-s2-opt", "paper-s1", "paper-s1-opt")
+                if nums.get(k) and nums[k].get("end_time_s") is not None), None)
+    if key is None:
+        return []
+    n = nums[key]
+    t_end = float(n["end_time_s"])
+    ref = (2.0 * math.sin(0.3 * math.pi * t_end), 2.0 * math.cos(0.3 * math.pi * t_end), t_end)
+    ours = _vec(n.get("final_position_m"))
+    if abs(t_end - 200.0) < 1e-6:
+        return [
+            "**Final position.** The paper quotes a final position of about (-0.6, -1.9, 60) m, but the "
+            "Table 3 reference z = t reaches 200 m at t = 200 s, and x, y = 2 sin, 2 cos (0.3 pi t) return to "
+            f"(0, 2) m at every multiple of 20/3 s. Our final position, {ours} m ({LABELS.get(key, key)}), is "
+            f"the Table 3 reference at 200 s, {_vec(ref)} m, to the tracking error; the paper's figures are "
+            "consistent with a shorter flight or a different reference."]
+    return [
+        f"**Final position.** These flights end at t = {t_end:g} s (the paper's last {200.0:g} s flight "
+        f"was not flown to its end), where the Table 3 reference is {_vec(ref)} m and ours is {ours} m "
+        f"({LABELS.get(key, key)}); the paper's final position, quoted for its 200 s flight, is not "
+        "comparable with a flight of this length."]
