@@ -18,7 +18,7 @@ from cosim.fmi.archive import atomic_write_bytes
 from cosim.studies.campaign import stats as S
 from cosim.studies.campaign.metrics import ESTIMATORS, NIS_PFA_GRID, PAPER_MU_GRID, WINDOWS
 from cosim.studies.campaign.store import RunStore, _jsonable, load_columns, rebuild_table
-from cosim.studies.plotting import pyplot, save as save_figure
+from cosim.studies.plotting import DPI, pyplot, save as save_figure
 
 class ReportError(RuntimeError):
     """The report could not be computed from runs that are on disk (an internal failure: exit
@@ -72,6 +72,7 @@ def _fig_rmse(summary, path: Path) -> bool:
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.4 * nrow), squeeze=False)
     wins = list(WINDOWS)
     x = np.arange(len(wins))
+    colors = ("tab:blue", "tab:orange", "tab:green")
     for k, c in enumerate(cells):
         ax = axes[k // ncol][k % ncol]
         for j, e in enumerate(ESTIMATORS):
@@ -79,9 +80,13 @@ def _fig_rmse(summary, path: Path) -> bool:
             p95 = [c["rmse"][e][w]["mag"]["p95"] for w in wins]
             m = np.array([np.nan if v is None else v for v in means])
             q = np.array([np.nan if v is None else v for v in p95])
-            ax.bar(x + (j - 1) * 0.27, m, width=0.27, label=EST_LABEL[e])
-            ax.scatter(x + (j - 1) * 0.27, q, marker="_", color="k", s=60, zorder=3)
+            # points, not bars: a bar's length means nothing on the log axis the spread needs
+            xs = x + (j - 1) * 0.22
+            ax.vlines(xs, m, q, color=colors[j % 3], lw=1.0, alpha=0.6)
+            ax.plot(xs, m, ls="none", marker="o", ms=5, color=colors[j % 3], label=EST_LABEL[e])
+            ax.scatter(xs, q, marker="_", color="k", s=60, zorder=3)
         ax.set_xticks(x, wins, fontsize=7)
+        ax.set_xlim(-0.6, len(wins) - 0.4)
         vals = np.array([np.nan if v is None else v for v in
                          (c["rmse"][e][w]["mag"][q] for e in ESTIMATORS for w in wins for q in ("mean", "p95"))],
                         dtype=float)
@@ -91,12 +96,16 @@ def _fig_rmse(summary, path: Path) -> bool:
             ax.text(0.5, 0.5, "no run reached a window", transform=ax.transAxes, ha="center", fontsize=8)
         ax.set_title(c["label"], fontsize=8)
         ax.set_ylabel("attitude RMSE magnitude [deg]", fontsize=7)
-        if k == 0:
-            ax.legend(fontsize=7)
     for k in range(n, nrow * ncol):
         axes[k // ncol][k % ncol].axis("off")
-    fig.suptitle("Attitude RMSE per window: mean (bars), 95th percentile (ticks)", fontsize=9)
-    save_figure(fig, path)
+    # one legend for all panels, above them: never over the data
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.suptitle("Attitude RMSE per window: mean (dots), 95th percentile (ticks)", fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.9))
+    fig.legend(handles, labels, loc="upper center", ncol=len(labels), fontsize=7, bbox_to_anchor=(0.5, 0.95),
+               frameon=False)
+    fig.savefig(path, dpi=DPI)
+    pyplot().close(fig)
     return True
 
 
@@ -205,7 +214,7 @@ def _roc_tables(summary) -> list[str]:
         for mode, r in c["roc"].items():
             L += [f"#### {mode} detector, {c['label']} ({r['runs']} runs)", "",
                   f"| {r['threshold']} | P(FA) per flight | false alarms | FA per h | "
-                  f"P(detect <= {r['horizon_s']:g} s | no FA) "
+                  f"P(detect <= {r['horizon_s']:g} s given no FA) "     # no '|' inside a cell
                   f"| delay median [s] |", "|---|---|---|---|---|---|"]
             for p in r["points"]:
                 thr = p[r["threshold"]]
