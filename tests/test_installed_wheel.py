@@ -56,11 +56,13 @@ class Installed:
     def __init__(self, python: Path, src: Path, work: Path):
         self.python, self.src, self.work = python, src, work
         self.ftcekf = python.parent / "ftcekf"
+        self.cache = work.parent / "cache"          # the per-user cache of these commands
 
     def run(self, *args, timeout: float = 300) -> subprocess.CompletedProcess:
         """``ftcekf ARGS`` in the work folder."""
         return subprocess.run([str(self.ftcekf), *map(str, args)], capture_output=True, text=True,
-                              cwd=self.work, env=clean_env(self.work), timeout=timeout)
+                              cwd=self.work, env={**clean_env(self.work), "FTCEKF_CACHE_DIR": str(self.cache)},
+                              timeout=timeout)
 
     def ok(self, *args, timeout: float = 300) -> subprocess.CompletedProcess:
         r = self.run(*args, timeout=timeout)
@@ -88,12 +90,14 @@ def installed(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def fmus(installed) -> Path:
-    """``ftcekf build`` with its default folder (fmus/ in the work folder)."""
+    """``ftcekf build`` with its default folder: outside the checkout, the per-user cache, once
+    per version, said where (issue 32, item 8; no fmus/ in the folder the command runs in)."""
     r = installed.ok("build")
-    d = installed.work / "fmus"
+    d = installed.cache / "fmus" / "0.1.0"
     for name in ("Quadrotor", "Sensors", "FTCEKF", "SMC"):
         assert (d / f"{name}.fmu").stat().st_size > 0
-        assert f"built fmus/{name}.fmu" in r.stdout, r.stdout
+        assert f"built {d}/{name}.fmu" in r.stdout, r.stdout
+    assert not (installed.work / "fmus").exists()
     return d
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from cosim.cli.group import main
+from cosim.cli.group import FMU_DIR_HELP, fmu_dir_of, main
 
 
 @main.command()
@@ -26,8 +26,7 @@ from cosim.cli.group import main
 @click.option("--resume", is_flag=True, help="Keep the runs already in --out and fly only the missing ones.")
 @click.option("--verify-fmu", "verify_k", type=int, default=0, show_default=True,
               help="Afterwards re-fly K FMU-expressible runs through the four FMUs and compare.")
-@click.option("--fmu-dir", default="fmus", show_default=True, type=click.Path(file_okay=False),
-              help="FMU folder for --verify-fmu (built if missing).")
+@click.option("--fmu-dir", default=None, type=click.Path(file_okay=False), help=FMU_DIR_HELP)
 @click.option("--no-report", is_flag=True, help="Do not write report.md and the figures.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def campaign(spec_file, out_dir, runs, workers, scheduler, resume, verify_k, fmu_dir, no_report, quiet):
@@ -59,7 +58,7 @@ def campaign(spec_file, out_dir, runs, workers, scheduler, resume, verify_k, fmu
         click.echo(f"  {skipped}")
     code = 0
     if verify_k:
-        v = verify_fmu(spec, out, verify_k, Path(fmu_dir), draws=runs, echo=click.echo)
+        v = verify_fmu(spec, out, verify_k, fmu_dir_of(fmu_dir), draws=runs, echo=click.echo)
         if v["runs"] and not v["all_identical"]:
             click.echo("ftcekf: FMU cross-check: the FMU and core paths differ (verify_fmu.json)", err=True)
             code = 1

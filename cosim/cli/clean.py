@@ -15,7 +15,10 @@ from cosim.cli.group import main
 
 @main.command()
 def clean():
-    """Empty the cache of extracted FMUs (it refills on the next run)."""
+    """Empty the per-user FMU cache: $FTCEKF_CACHE_DIR, else $XDG_CACHE_HOME/ftcekf, else
+    ~/.cache/ftcekf.  It holds the FMUs extracted once per content digest, those of the .ssp
+    archives run and the FMUs built for commands run outside the project's checkout
+    (fmus/VERSION); it refills on the next run."""
     from cosim.fmi.archive import clean_cache
     root, n, size = clean_cache()
     click.echo(f"removed {n} cached folder(s), {size / 1e6:.1f} MB, from {root}")

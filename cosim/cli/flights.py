@@ -9,18 +9,18 @@ from pathlib import Path
 
 import click
 
-from cosim.cli.group import main, overrides, print_summary
+from cosim.cli.group import FMU_DIR_HELP, fmu_dir_of, main, overrides, print_summary
 
 
 @main.command()
-@click.option("--out", "out_dir", default="fmus", show_default=True, type=click.Path(file_okay=False),
-              help="Folder for the FMUs.")
+@click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False), help=FMU_DIR_HELP)
 @click.option("--force", is_flag=True, help="Rebuild even if up to date.")
 @click.option("--write-ssd", is_flag=True,
               help="Also regenerate cosim/fmi/data/SystemStructure.ssd from the built FMUs (developers).")
 def build(out_dir, force, write_ssd):
     """Build Quadrotor.fmu, Sensors.fmu, FTCEKF.fmu and SMC.fmu."""
     from cosim.fmi.build import FMU_SPECS, build_all
+    out_dir = fmu_dir_of(out_dir)
     built = build_all(Path(out_dir), force=force, progress=lambda n: click.echo(f"built {out_dir}/{n}.fmu"))
     if not built:
         click.echo(f"{', '.join(f'{n}.fmu' for n in FMU_SPECS)} up to date in {out_dir}/")
@@ -38,7 +38,7 @@ def build(out_dir, force, write_ssd):
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @click.option("--stop-time", type=float, default=None, help="Stop time [s] (default: the scenario's).")
 @click.option("--seed", type=int, default=None, help="Noise seed (default: the scenario's).")
-@click.option("--fmu-dir", default="fmus", show_default=True, type=click.Path(file_okay=False))
+@click.option("--fmu-dir", default=None, type=click.Path(file_okay=False), help=FMU_DIR_HELP)
 @click.option("--tuned", type=click.Path(dir_okay=False), default=None,
               help="Parameter override file written by `ftcekf tune`.")
 @click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
@@ -70,8 +70,9 @@ def _run_scenario_command(scenario, out_dir, stop_time, seed, fmu_dir, tuned, pa
     from cosim.flight.params_file import apply_params
     scn = apply_params(scn, params_file)
     preflight(scn, Path(out_dir))          # --out and the step count, before building or flying
-    ensure_fmus(Path(fmu_dir), echo=click.echo)
-    s = run_scenario(scn, Path(out_dir), Path(fmu_dir))
+    fmu_dir = fmu_dir_of(fmu_dir)
+    ensure_fmus(fmu_dir, echo=click.echo)
+    s = run_scenario(scn, Path(out_dir), fmu_dir)
     print_summary(s, out_dir)
     return 0 if s["completed"] else 1
 
@@ -79,14 +80,14 @@ def _run_scenario_command(scenario, out_dir, stop_time, seed, fmu_dir, tuned, pa
 @main.command()
 @click.option("--out", "out_dir", default="results/paper", show_default=True, type=click.Path(file_okay=False))
 @click.option("--seed", type=int, default=1, show_default=True, help="Noise seed of every scenario.")
-@click.option("--fmu-dir", default="fmus", show_default=True, type=click.Path(file_okay=False))
+@click.option("--fmu-dir", default=None, type=click.Path(file_okay=False), help=FMU_DIR_HELP)
 @click.option("--stop-time", type=float, default=None, help="Shorter flights for a quick look [s].")
 @click.option("--tuned", type=click.Path(dir_okay=False), default=None,
               help="Tuned Q override file (from `ftcekf tune filter`).")
 def reproduce(out_dir, seed, fmu_dir, stop_time, tuned):
     """Re-create Table 5 and Figs 5-15 of the paper in OUT."""
     from cosim.studies.reproduce import reproduce as _rep
-    code = _rep(Path(out_dir), seed=seed, fmu_dir=Path(fmu_dir), stop_time_s=stop_time,
+    code = _rep(Path(out_dir), seed=seed, fmu_dir=fmu_dir_of(fmu_dir), stop_time_s=stop_time,
                 tuned=tuned, echo=click.echo)
     sys.exit(code)
 

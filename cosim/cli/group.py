@@ -136,6 +136,18 @@ def main():
     """Fault-tolerant EKF attitude estimation for a quadrotor as FMI 2.0 FMUs."""
 
 
+#: Help of every --fmu-dir option (and of `build --out`).
+FMU_DIR_HELP = ("Folder of the FMUs, built there first if missing or stale [default: fmus/ of the "
+                "project's checkout when run inside it, else fmus/VERSION in the per-user cache that "
+                "`ftcekf clean` empties: $FTCEKF_CACHE_DIR, else $XDG_CACHE_HOME/ftcekf, else ~/.cache/ftcekf].")
+
+
+def fmu_dir_of(value) -> Path:
+    """The --fmu-dir given, else :func:`cosim.fmi.build.default_fmu_dir`."""
+    from cosim.fmi.build import default_fmu_dir
+    return Path(value) if value else default_fmu_dir()
+
+
 def overrides(stop_time, seed):
     o = {}
     if stop_time is not None:

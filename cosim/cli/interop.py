@@ -10,7 +10,7 @@ from pathlib import Path
 
 import click
 
-from cosim.cli.group import main, overrides
+from cosim.cli.group import FMU_DIR_HELP, fmu_dir_of, main, overrides
 
 _ESTIMATOR_MODES = ("ftcekf", "cekf1")
 _Q_PRESETS = ("not_optimized", "optimized")
@@ -20,8 +20,7 @@ _Q_PRESETS = ("not_optimized", "optimized")
 @click.argument("scenario", default="paper-s2")
 @click.option("--out", "out_file", required=True, type=click.Path(dir_okay=False),
               help="SSP archive to write (.ssp).")
-@click.option("--fmu-dir", default="fmus", show_default=True, type=click.Path(file_okay=False),
-              help="Folder of the FMUs to pack (built there first if missing or stale).")
+@click.option("--fmu-dir", default=None, type=click.Path(file_okay=False), help=FMU_DIR_HELP)
 @click.option("--stop-time", type=float, default=None, help="Stop time [s] (default: the scenario's).")
 @click.option("--seed", type=int, default=None, help="Noise seed (default: the scenario's).")
 @click.option("--tuned", type=click.Path(dir_okay=False), default=None,
@@ -38,8 +37,9 @@ def export_ssp_cmd(scenario, out_file, fmu_dir, stop_time, seed, tuned):
     if tuned:
         from cosim.flight.scenarios import apply_tuned
         scn = apply_tuned(scn, tuned)
-    ensure_fmus(Path(fmu_dir), echo=click.echo)
-    p = export_ssp(scn, Path(out_file), Path(fmu_dir))
+    fmu_dir = fmu_dir_of(fmu_dir)
+    ensure_fmus(fmu_dir, echo=click.echo)
+    p = export_ssp(scn, Path(out_file), fmu_dir)
     n = sum(len(v) for v in scn.fmu_parameters().values())
     click.echo(f"wrote {p} ({scn.name}: 4 FMUs, {n} parameters, stop time {scn.stop_time_s:g} s); "
                f"run it with `ftcekf run {p} --out DIR`")
@@ -49,8 +49,7 @@ def export_ssp_cmd(scenario, out_file, fmu_dir, stop_time, seed, tuned):
 @click.argument("log_file", metavar="LOG.csv", type=click.Path(dir_okay=False))
 @click.option("--out", "out_file", required=True, type=click.Path(dir_okay=False),
               help="Estimates CSV to write.")
-@click.option("--fmu-dir", default="fmus", show_default=True, type=click.Path(file_okay=False),
-              help="Folder of FTCEKF.fmu (built there first if missing or stale).")
+@click.option("--fmu-dir", default=None, type=click.Path(file_okay=False), help=FMU_DIR_HELP)
 @click.option("--mode", type=click.Choice(_ESTIMATOR_MODES), default="ftcekf", show_default=True,
               help="ftcekf: switch to CEKF2 on a gyro fault; cekf1: CEKF1 only.")
 @click.option("--q-preset", type=click.Choice(_Q_PRESETS), default="not_optimized", show_default=True,
@@ -87,7 +86,8 @@ def _estimate(log_file, out_file, fmu_dir, mode, q_preset, assignments, quiet, p
             params.setdefault(n, repr(v))
         params["q_preset"] = "custom"
         click.echo(f"{', '.join(given_q)} given: q_preset = custom, the other Q from {base}", err=True)
-    build_all(Path(fmu_dir), names=["FTCEKF"], progress=lambda n: click.echo(f"built {fmu_dir}/{n}.fmu"))
+    fmu_dir = fmu_dir_of(fmu_dir)
+    build_all(fmu_dir, names=["FTCEKF"], progress=lambda n: click.echo(f"built {fmu_dir / n}.fmu"))
     # warnings (e.g. a skipped non-finite reading) as they come; errors end up in the one-line message
     sink = None if quiet else (lambda line: click.echo(line, err=True) if line.startswith("[warning]") else None)
     from tqdm import tqdm
@@ -100,7 +100,7 @@ def _estimate(log_file, out_file, fmu_dir, mode, q_preset, assignments, quiet, p
                        leave=True, disable=quiet)
         bar.update(n_rows)
     try:
-        res = estimate_to_file(log, out_file, Path(fmu_dir) / "FTCEKF.fmu", params, log_sink=sink,
+        res = estimate_to_file(log, out_file, fmu_dir / "FTCEKF.fmu", params, log_sink=sink,
                                progress=progress)
     finally:
         if bar is not None:

@@ -48,7 +48,7 @@ DEFAULT_FMU_DIR = Path("fmus")
 
 def ensure_fmus(fmu_dir: Path = DEFAULT_FMU_DIR, echo: Optional[Callable[[str], None]] = None) -> list[Path]:
     """Build the FMUs that are missing or older than their sources."""
-    return build_all(Path(fmu_dir), progress=(lambda n: echo(f"built {n}.fmu")) if echo else None)
+    return build_all(Path(fmu_dir), progress=(lambda n: echo(f"built {Path(fmu_dir) / n}.fmu")) if echo else None)
 
 
 def system_for(scn: Scenario, system: SystemDescription | None = None) -> SystemDescription:

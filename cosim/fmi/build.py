@@ -46,6 +46,42 @@ _IMPORT_RE = re.compile(r"^(\s*)from\s+(" + "|".join(PROJECT_PACKAGES) + r")((?:
 _BAD_IMPORT_RE = re.compile(r"^\s*import\s+(" + "|".join(PROJECT_PACKAGES) + r")\b", re.MULTILINE)
 
 
+#: The cache kind (a folder of :func:`cosim.fmi.archive.cache_root`) of the FMUs built for
+#: commands run outside the project's checkout: one folder per project version.
+BUILT_CACHE_KIND = "fmus"
+
+
+def checkout_root() -> "Path | None":
+    """The project's checkout this code is imported from (an editable install, or run in
+    place), or None for an installed copy: the folder with pyproject.toml, cosim/ and the
+    fmus/ folder of the design (fmus/.gitkeep)."""
+    root = Path(__file__).resolve().parents[2]
+    if (root / "pyproject.toml").is_file() and (root / "cosim").is_dir() and (root / "fmus" / ".gitkeep").exists():
+        return root
+    return None
+
+
+def project_version() -> str:
+    try:
+        from importlib.metadata import version
+        return version("ftcekf-cosim")
+    except Exception:  # pragma: no cover - not installed
+        return "unknown"
+
+
+def default_fmu_dir(cwd: "Path | None" = None) -> Path:
+    """Where the commands build and find the FMUs when no --fmu-dir is given: the checkout's
+    fmus/ when the command runs inside the project's checkout (the design's place), else the
+    per-user cache, once per project version (``<cache>/fmus/<version>``, which
+    ``ftcekf clean`` empties): not a new ./fmus in every folder a command runs in."""
+    root = checkout_root()
+    here = Path(cwd or Path.cwd()).resolve()
+    if root is not None and (here == root or root in here.parents):
+        return root / "fmus"
+    from cosim.fmi.archive import cache_root
+    return cache_root() / BUILT_CACHE_KIND / project_version()
+
+
 class BuildError(RuntimeError):
     """An FMU could not be built; the message says which and why."""
 
