@@ -18,7 +18,8 @@ from cosim.cli.group import FMU_DIR_HELP, fmu_dir_of, main, overrides, print_sum
 @click.option("--write-ssd", is_flag=True,
               help="Also regenerate cosim/fmi/data/SystemStructure.ssd from the built FMUs (developers).")
 def build(out_dir, force, write_ssd):
-    """Build Quadrotor.fmu, Sensors.fmu, FTCEKF.fmu and SMC.fmu."""
+    """Build Quadrotor.fmu, Sensors.fmu, FTCEKF.fmu and SMC.fmu (only those older than their
+    sources, unless --force)."""
     from cosim.fmi.build import FMU_SPECS, build_all
     out_dir = fmu_dir_of(out_dir)
     built = build_all(Path(out_dir), force=force, progress=lambda n: click.echo(f"built {out_dir}/{n}.fmu"))
@@ -47,9 +48,9 @@ def build(out_dir, force, write_ssd):
               help="Replace the results.csv and summary.json of an earlier run in --out "
                    "(without it such a folder is refused).")
 def run(scenario, out_dir, stop_time, seed, fmu_dir, tuned, params_file, force):
-    """Fly one SCENARIO through the FMUs: a built-in scenario, a .toml scenario file
-    (docs: cosim/flight/scenarios.py) or an .ssp archive written by `ftcekf export-ssp`.
-    Writes OUT/results.csv and OUT/summary.json."""
+    """Fly one SCENARIO through the FMUs: a built-in scenario ({builtin}), a .toml scenario
+    file (its keys: cosim/flight/scenarios.py) or an .ssp archive written by `ftcekf
+    export-ssp`.  Writes OUT/results.csv and OUT/summary.json."""
     from cosim.flight.results import check_no_results, removed_if_left_empty
     check_no_results(Path(out_dir), force)
     with removed_if_left_empty(Path(out_dir)):
@@ -58,6 +59,14 @@ def run(scenario, out_dir, stop_time, seed, fmu_dir, tuned, params_file, force):
         else:
             code = _run_scenario_command(scenario, out_dir, stop_time, seed, fmu_dir, tuned, params_file)
     sys.exit(code)
+
+
+def _builtin_names() -> str:
+    from cosim.flight.scenarios import BUILTIN
+    return ", ".join(BUILTIN)
+
+
+run.help = run.help.replace("{builtin}", _builtin_names())      # `run --help` lists them
 
 
 def _run_scenario_command(scenario, out_dir, stop_time, seed, fmu_dir, tuned, params_file) -> int:
@@ -85,7 +94,8 @@ def _run_scenario_command(scenario, out_dir, stop_time, seed, fmu_dir, tuned, pa
 @click.option("--tuned", type=click.Path(dir_okay=False), default=None,
               help="Tuned Q override file (from `ftcekf tune filter`).")
 def reproduce(out_dir, seed, fmu_dir, stop_time, tuned):
-    """Re-create Table 5 and Figs 5-15 of the paper in OUT."""
+    """Re-create Table 5 and Figs 5-15 of the paper in OUT, with report.md, then the failure
+    of each sensor beyond the paper (OUT/beyond/, fig 17)."""
     from cosim.studies.reproduce import reproduce as _rep
     code = _rep(Path(out_dir), seed=seed, fmu_dir=fmu_dir_of(fmu_dir), stop_time_s=stop_time,
                 tuned=tuned, echo=click.echo)
@@ -95,7 +105,10 @@ def reproduce(out_dir, seed, fmu_dir, stop_time, tuned):
 @main.command()
 @click.argument("directory", type=click.Path(file_okay=False, exists=True))
 def report(directory):
-    """Re-draw figures and report.md from existing results in DIRECTORY."""
+    """Re-draw the figures and report.md from the results in DIRECTORY, without simulating:
+    a `ftcekf reproduce` folder (Table 5, Figs 5-17, beyond the paper) or a `ftcekf run`
+    folder (that flight's figures and numbers, also from the results.partial.csv of a killed
+    run); exit 1 with the reason if a figure cannot be drawn (report.md still written)."""
     from cosim.cli.group import _fail
     from cosim.studies.reproduce import ReportError, write_report
     try:

@@ -26,8 +26,9 @@ _Q_PRESETS = ("not_optimized", "optimized")
 @click.option("--tuned", type=click.Path(dir_okay=False), default=None,
               help="Parameter override file written by `ftcekf tune`.")
 def export_ssp_cmd(scenario, out_file, fmu_dir, stop_time, seed, tuned):
-    """Write SCENARIO (default paper-s2) as an SSP 1.0 archive: the four FMUs and
-    SystemStructure.ssd, each component's parameters bound on it (docs/non-python-hosts.md)."""
+    """Write SCENARIO (default paper-s2) as an SSP 1.0 archive (e.g. --out system.ssp): the
+    four FMUs and SystemStructure.ssd, each component's parameters bound on it, which
+    libcosim applies (docs/non-python-hosts.md); `ftcekf run system.ssp --out DIR` flies it."""
     from cosim.flight.runner import ensure_fmus
     from cosim.flight.scenarios import load_scenario
     from cosim.flight.ssp_export import export_ssp
