@@ -166,6 +166,15 @@ def print_summary(s: dict, out_dir) -> None:
         if v["roll"] is not None:
             click.echo(f"  RMSE {w:8s} roll {v['roll']:.3f}  pitch {v['pitch']:.3f}  "
                        f"yaw {v['yaw']:.3f}  magnitude {v['magnitude']:.3f} deg")
+    for a in s.get("rmse_after_faults_deg") or ():
+        if a.get("roll") is not None:
+            part = f" (to t = {a['partial_to_s']:g} s)" if a.get("partial_to_s") is not None else ""
+            click.echo(f"  RMSE {a['window']} after {a['sensor']} {a['mode']}{part}: roll {a['roll']:.3f}  "
+                       f"pitch {a['pitch']:.3f}  yaw {a['yaw']:.3f}  magnitude {a['magnitude']:.3f} deg")
+    for sensor, f in (s.get("false_alarms") or {}).items():
+        if f["count"]:
+            click.echo(f"  false alarm: {sensor} declared {f['count']} time(s) without its fault, first at "
+                       f"t = {f['first_time_s']:.2f} s (test: {f['test']})")
     det = s.get("detection_time_s")
     declared = s.get("faults_declared") or ()
     # the gyro detector's declaration is printed once: as the gyro's event when it is one

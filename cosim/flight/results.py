@@ -161,9 +161,10 @@ class ResultsSink:
     ``writer="inline"``: the same in this process."""
 
     def __init__(self, out_dir: Path, fault_time_s: float | None, fsync: bool = True,
-                 writer: Optional[str] = None):
+                 writer: Optional[str] = None, faults: Optional[list] = None):
         self.out_dir = Path(out_dir)
         self.fault_time_s = fault_time_s
+        self.faults = faults          # [(sensor, mode, onset [s])]: per-fault metrics (:func:`fault_metrics`)
         self.fsync = fsync
         self.kind = writer or ("process" if os.name == "posix" else "inline")
         if self.kind not in ("process", "inline"):
@@ -199,9 +200,9 @@ class ResultsSink:
         self.opened = True
         self.bytes = self.writer.bytes
         if self.proc is not None:
-            self.proc.start(self.writer, list(columns), self.fault_time_s, self.fsync)
+            self.proc.start(self.writer, list(columns), self.fault_time_s, self.fsync, self.faults)
         else:
-            self.summary = SummaryStream(columns, self.fault_time_s)
+            self.summary = SummaryStream(columns, self.fault_time_s, faults=self.faults)
 
     def write(self, block: np.ndarray) -> None:
         try:
@@ -273,11 +274,11 @@ class _ProcessWriter:
         self.n_cols = 0
         self._result: Optional[dict] = None
 
-    def start(self, writer: CsvChunkWriter, columns, fault_time_s, fsync: bool) -> None:
+    def start(self, writer: CsvChunkWriter, columns, fault_time_s, fsync: bool, faults=None) -> None:
         # the helper appends to the file we created (exclusively) and headed; it locks it
         # too, so the file counts as in use until the helper has written its last block
         cfg = json.dumps({"columns": columns, "fault_time_s": fault_time_s, "fsync": fsync,
-                          "path": str(writer.path)})
+                          "path": str(writer.path), "faults": faults})
         self.n_cols = len(columns)
         raw = cfg.encode()
         self._send(len(raw).to_bytes(8, "little", signed=True) + raw)
@@ -351,7 +352,7 @@ def _writer_main() -> None:
     columns = cfg["columns"]
     fd = os.open(cfg["path"], os.O_WRONLY | os.O_APPEND)
     writer = CsvChunkWriter(Path(cfg["path"]), columns, fsync=cfg["fsync"], parse=True, fd=fd)
-    summary = SummaryStream(columns, cfg["fault_time_s"])
+    summary = SummaryStream(columns, cfg["fault_time_s"], faults=cfg.get("faults"))
     error = None
     n_cols = len(columns)
     while True:
@@ -784,8 +785,9 @@ def fault_transitions(tab: Table, estimator: str = "FTCEKF") -> dict:
     return ft.result()
 
 
-def summarize(tab: Table, fault_time_s: float | None) -> dict:
-    """The metrics that go into summary.json, from a results table."""
+def summarize(tab: Table, fault_time_s: float | None, faults: Optional[list] = None) -> dict:
+    """The metrics that go into summary.json, from a results table; with ``faults``
+    [(sensor, mode, onset [s])] also :func:`fault_metrics`."""
     t = tab.t
     last = len(t) - 1
     out = {
@@ -804,7 +806,92 @@ def summarize(tab: Table, fault_time_s: float | None) -> dict:
     phi, theta = tab["Quadrotor.phi"], tab["Quadrotor.theta"]
     out["max_abs_roll_deg"] = float(np.degrees(np.max(np.abs(phi)))) if len(t) else None
     out["max_abs_pitch_deg"] = float(np.degrees(np.max(np.abs(theta)))) if len(t) else None
+    if faults is not None:
+        acc = AfterFaultRmse(tab.columns, faults)
+        acc.add(tab.data)
+        out.update(fault_metrics(faults, out.get("faults_declared"), acc.result(out["end_time_s"])))
     return out
+
+
+#: Length of the RMSE window after each fault, ]tf, tf + AFTER_FAULT_WINDOW_S] [s] (Table 5's 30 s).
+AFTER_FAULT_WINDOW_S = 30.0
+
+
+def _failed_sensors(sensor: str) -> tuple[str, ...]:
+    """The monitored sensors a scenario fault of ``sensor`` fails ("gps": position and velocity)."""
+    return ("gps_pos", "gps_vel") if sensor == "gps" else (sensor,)
+
+
+class AfterFaultRmse:
+    """The attitude RMSE [deg] over ]tf, tf + 30] after each fault, accumulated block by
+    block with exact sums (the same numbers whichever blocks the rows come in)."""
+
+    def __init__(self, columns, faults, estimator: str = "FTCEKF", plant: str = "Quadrotor"):
+        idx = {c: i for i, c in enumerate(columns)}
+        self.faults = [(str(s), str(m), float(t)) for s, m, t in (faults or ()) if s != "none"]
+        self._j = [(idx.get(f"{estimator}.{v}_hat"), idx.get(f"{plant}.{v}")) for _, v in ANGLES]
+        self._ok = all(a is not None and b is not None for a, b in self._j)
+        self._sums = [[ExactSum() for _ in ANGLES] for _ in self.faults]
+        self._n = [0] * len(self.faults)
+
+    def add(self, block: np.ndarray) -> None:
+        if not self._ok or len(block) == 0:
+            return
+        t = block[:, 0]
+        for k, (_, _, tf) in enumerate(self.faults):
+            m = window_mask(t, tf, tf + AFTER_FAULT_WINDOW_S, False)
+            if not m.any():
+                continue
+            for a, (je, jt) in enumerate(self._j):
+                e = wrap(block[m, je] - block[m, jt])
+                self._sums[k][a].add(e * e)
+            self._n[k] += int(m.sum())
+
+    def result(self, end_time_s: Optional[float]) -> list[dict]:
+        out = []
+        for k, (sensor, mode, tf) in enumerate(self.faults):
+            end = tf + AFTER_FAULT_WINDOW_S
+            d = {"sensor": sensor, "mode": mode, "time_s": tf, "window": f"]{tf:g},{end:g}]"}
+            if not self._ok or self._n[k] == 0:
+                d.update(roll=None, pitch=None, yaw=None, magnitude=None)
+            else:
+                for (label, _), acc in zip(ANGLES, self._sums[k]):
+                    d[label] = float(np.degrees(math.sqrt(acc.value() / self._n[k])))
+                d["magnitude"] = math.sqrt(sum(d[label] ** 2 for label, _ in ANGLES))
+                if end_time_s is not None and end_time_s < end - 1e-9:
+                    d["partial_to_s"] = end_time_s     # the flight ended inside the window
+            out.append(d)
+        return out
+
+
+def fault_metrics(faults, declared: Optional[list], after: list[dict]) -> dict:
+    """summary.json's per-fault and per-sensor metrics (issue 32, item 7):
+
+    * ``false_alarms``: per monitored sensor, its declarations that are false alarms (of a
+      sensor that did not fail, or before its first onset): ``{sensor: {"count", "first_time_s",
+      "test"}}``; ``false_alarm`` (kept) is the gyro detector's alone.
+    * ``false_alarm_any``: whether any sensor has one.
+    * ``rmse_after_faults_deg``: per fault, the attitude RMSE over ]tf, tf + 30]
+      (:class:`AfterFaultRmse`), whatever the fault times (the Table 5 windows stay the paper's).
+    """
+    onset: dict[str, float] = {}
+    for sensor, _, tf in faults or ():
+        if sensor == "none":
+            continue
+        for s in _failed_sensors(str(sensor)):
+            onset[s] = min(onset.get(s, math.inf), float(tf))
+    fa = {s: {"count": 0, "first_time_s": None, "test": None} for s in FAULT_SENSORS}
+    for e in declared or ():
+        s = e["sensor"]
+        if s not in fa:
+            continue
+        if s not in onset or e["time_s"] < onset[s] - 1e-9:
+            f = fa[s]
+            f["count"] += 1
+            if f["first_time_s"] is None:
+                f["first_time_s"], f["test"] = e["time_s"], e["test"]
+    return {"false_alarms": fa, "false_alarm_any": any(f["count"] for f in fa.values()),
+            "rmse_after_faults_deg": after}
 
 
 class ExactSum:
@@ -843,9 +930,11 @@ class SummaryStream:
     (tests/test_streaming.py) while keeping only the rows of the RMSE windows."""
 
     def __init__(self, columns, fault_time_s: float | None, estimator: str = "FTCEKF",
-                 plant: str = "Quadrotor", ctrl: str = "SMC"):
+                 plant: str = "Quadrotor", ctrl: str = "SMC", faults: Optional[list] = None):
         self.columns = list(columns)
         self.fault_time_s = fault_time_s
+        self.faults = faults
+        self._after = AfterFaultRmse(self.columns, faults) if faults is not None else None
         self._idx = {c: i for i, c in enumerate(self.columns)}
         self._keep_to = max(w[2] for w in WINDOWS) + 1e-6   # the windows' rows (window_mask eps: 1e-9)
         self._kept: list[np.ndarray] = []
@@ -874,6 +963,8 @@ class SummaryStream:
             if f.any():
                 self._flag = block[int(np.argmax(f))][None, :].copy()
         self._faults.add(block)
+        if self._after is not None:
+            self._after.add(block)
         for k, j in self._abs_j.items():
             if j is not None:
                 m = np.max(np.abs(block[:, j]))
@@ -915,4 +1006,7 @@ class SummaryStream:
             if k not in self._max:
                 raise KeyError(f"results have no column {'Quadrotor.phi' if k == 'roll' else 'Quadrotor.theta'!r}")
             out[f"max_abs_{k}_deg"] = float(np.degrees(self._max[k]))
+        if self._after is not None:
+            out.update(fault_metrics(self.faults, out.get("faults_declared"),
+                                     self._after.result(out["end_time_s"])))
         return out

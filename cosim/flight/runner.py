@@ -90,7 +90,8 @@ def run_scenario(scn: Scenario, out_dir: Path, fmu_dir: Path = DEFAULT_FMU_DIR,
                 state["last"] = k
     elif callable(progress):
         cb = progress
-    sink = ResultsSink(out_dir, scn.fault_time_s, fsync=fsync, writer=writer)
+    faults = [[f.sensor, f.mode, float(f.time_s)] for f in scn.faults if f.sensor != "none"]
+    sink = ResultsSink(out_dir, scn.fault_time_s, fsync=fsync, writer=writer, faults=faults)
     t0 = time.perf_counter()
     try:
         res: RunResult = run_system(sysd, fmu_dir, MasterConfig(scn.stop_time_s, scn.step_size_s,
