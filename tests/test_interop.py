@@ -529,7 +529,7 @@ def test_doc_documents_every_log_column_with_its_unit():
 
 
 def test_doc_fmpy_script_runs_and_gives_the_estimates_of_ftcekf_estimate(fmu_dir, capsys):
-    code = re.findall(r"```python\n(.*?)```", DOC.read_text(), re.S)
+    code = [c for c in re.findall(r"```python\n(.*?)```", DOC.read_text(), re.S) if "FMU2Slave" in c]
     assert len(code) == 1
     src = code[0]
     assert 'fmu_path = "fmus/FTCEKF.fmu"' in src and '"examples/sensor_log.csv"' in src
@@ -542,6 +542,33 @@ def test_doc_fmpy_script_runs_and_gives_the_estimates_of_ftcekf_estimate(fmu_dir
     expected = np.column_stack([ref.column(c) for c in ("phi_hat", "theta_hat", "psi_hat")])
     assert np.array_equal(ns["estimate"], expected)
     assert bool(ns["fault"]) == bool(ref.column("fault_flag")[-1]) and ns["mode"] == ref.column("active_mode")[-1]
+
+
+def _doc_block(containing: str, fmu_dir) -> str:
+    (src,) = [c for c in re.findall(r"```python\n(.*?)```", DOC.read_text(), re.S) if containing in c]
+    assert 'fmu_path = "fmus/FTCEKF.fmu"' in src and '"examples/sensor_log.csv"' in src
+    return (src.replace('"fmus/FTCEKF.fmu"', repr(str(fmu_dir / "FTCEKF.fmu")))
+            .replace('"examples/sensor_log.csv"', repr(str(EXAMPLE_LOG))))
+
+
+def test_doc_simulate_fmu_block_agrees_with_the_fmu2slave_loop(fmu_dir, capsys):
+    """Issue 32, item 3: fmpy.simulate_fmu with the log as input gave -8.99 deg final roll
+    against the loop's -9.22; with the documented one-row shift the two agree."""
+    ns: dict = {}
+    exec(compile(_doc_block("simulate_fmu(", fmu_dir), "docs/estimator-fmu.md", "exec"), ns)
+    assert "final roll/pitch/yaw estimate" in capsys.readouterr().out
+    ref = run_estimator(read_sensor_log(EXAMPLE_LOG), fmu_dir / "FTCEKF.fmu", {"mode": "ftcekf"})
+    expected = np.column_stack([ref.column(c) for c in ("phi_hat", "theta_hat", "psi_hat")])
+    got = ns["sim_estimate"]
+    assert got.shape == expected.shape
+    assert np.max(np.abs(got - expected)) < 1e-12
+    assert np.array_equal(ns["result"]["fault_flag"].astype(bool), ref.column("fault_flag").astype(bool))
+    assert np.array_equal(ns["result"]["active_mode"], ref.column("active_mode"))
+    # and without the shift they differ (the timing the doc explains)
+    unshifted = _doc_block("simulate_fmu(", fmu_dir).replace('log["time"] - h', 'log["time"]')
+    ns2: dict = {}
+    exec(compile(unshifted, "unshifted", "exec"), ns2)
+    assert np.max(np.abs(ns2["sim_estimate"] - expected)) > 1e-3
 
 
 def test_readme_shows_the_interop_commands():
