@@ -84,3 +84,11 @@ def test_estimate_shows_a_progress_bar(tmp_path, fmu_dir):
     assert f"{n}/{n}" in p.stderr and "sample" in p.stderr, p.stderr
     q = ftcekf_outside(tmp_path, "estimate", log, "--out", tmp_path / "q.csv", "--fmu-dir", fmu_dir, "--quiet")
     assert q.returncode == 0 and "sample/s" not in q.stderr, q.stderr
+
+
+def test_calibrate_errors_leave_no_new_folder(tmp_path):
+    """The example log is not static: calibrate refuses it, after making --out's folder."""
+    p = ftcekf_outside(tmp_path, "calibrate", REPO / "examples" / "sensor_log.csv", "--out",
+                       tmp_path / "new" / "c.toml")
+    assert_one_line_error(p, "is the segment static?")
+    assert not (tmp_path / "new").exists()

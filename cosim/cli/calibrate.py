@@ -36,11 +36,13 @@ def calibrate(log_file, out_file, t_start, t_end, attitude):
     from cosim.studies.calibrate import calibrate as _calibrate, write_calibration
     from cosim.studies.estimate import read_sensor_log
     from cosim.fmi.archive import check_writable_file
+    from cosim.flight.results import removed_if_left_empty
     att = _floats3(attitude, "--attitude")
-    check_writable_file(Path(out_file))            # before seconds of Allan deviations
-    log = read_sensor_log(log_file)
-    cal = _calibrate(log, t_start, t_end, attitude_rad=att)
-    toml_path, png = write_calibration(cal, out_file)
+    with removed_if_left_empty(Path(out_file).parent):   # no empty folder left by an error below
+        check_writable_file(Path(out_file))            # before seconds of Allan deviations
+        log = read_sensor_log(log_file)
+        cal = _calibrate(log, t_start, t_end, attitude_rad=att)
+        toml_path, png = write_calibration(cal, out_file)
     deg = 57.29577951308232
     for name, fits, bias in (("gyro", cal.gyro, cal.gyro_bias_rad_s),):
         for a, f, b in zip("xyz", fits, bias):
