@@ -38,10 +38,14 @@ def calibrate(log_file, out_file, t_start, t_end, attitude, preset):
     LOG.csv (the `ftcekf estimate` log format); writes FILE.toml for `--params` and FILE.png."""
     from cosim.studies.calibrate import calibrate as _calibrate, write_calibration
     from cosim.studies.estimate import read_sensor_log
+    from cosim.fmi.archive import check_writable_file
+    from cosim.flight.results import removed_if_left_empty
     att = _floats3(attitude, "--attitude")
-    log = read_sensor_log(log_file)
-    cal = _calibrate(log, t_start, t_end, attitude_rad=att)
-    toml_path, png = write_calibration(cal, out_file, preset)
+    with removed_if_left_empty(Path(out_file).parent):   # no empty folder left by an error below
+        check_writable_file(Path(out_file))            # before seconds of Allan deviations
+        log = read_sensor_log(log_file)
+        cal = _calibrate(log, t_start, t_end, attitude_rad=att)
+        toml_path, png = write_calibration(cal, out_file, preset)
     deg = 57.29577951308232
     for name, fits, bias in (("gyro", cal.gyro, cal.gyro_bias_rad_s),):
         for a, f, b in zip("xyz", fits, bias):
@@ -63,6 +67,8 @@ def static_log_cmd(out_file, duration, noise_profile, seed):
     """Write a static sensor log (vehicle at rest, level) made by Sensors.fmu's sensor core,
     in the `ftcekf estimate` log format: the input of `ftcekf calibrate`."""
     from cosim.studies.calibrate import write_static_log
+    from cosim.fmi.archive import check_writable_file
+    check_writable_file(Path(out_file))
     p = write_static_log(Path(out_file), duration_s=duration, noise_profile=noise_profile, seed=seed)
     click.echo(f"wrote {p} ({duration:g} s, {noise_profile}, seed {seed})")
 

@@ -90,14 +90,36 @@ class _Group(click.Group):
         return super().list_commands(ctx)
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
-        if args is not None or not standalone_mode:   # called from Python (CliRunner, tests)
+        if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode, **extra)
-        try:
-            super().main(args, prog_name, complete_var, standalone_mode, **extra)
-            code = 0
-        except SystemExit as exc:
-            code = exc.code
+        code = self._main_one_line(args, prog_name, complete_var, **extra)
+        if args is not None:                           # called from Python (CliRunner, tests)
+            sys.exit(code)
         _exit_process(code)
+
+    def _main_one_line(self, args, prog_name, complete_var, **extra) -> int:
+        """click's standalone main, with a usage error as one line on standard error
+        (``ftcekf: error: COMMAND: what is wrong (COMMAND --help)``, exit 2) instead of
+        click's four (usage, hint, blank, error)."""
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except click.UsageError as exc:
+            if isinstance(exc, getattr(click.exceptions, "NoArgsIsHelpError", ())):
+                exc.show()                             # `ftcekf` alone: the help, as click prints it
+                return exc.exit_code
+            where = exc.ctx.command_path if exc.ctx is not None else "ftcekf"
+            click.echo(f"ftcekf: error: {where}: {exc.format_message().rstrip('.')} "
+                       f"(see '{where} --help')", err=True)
+            return exc.exit_code
+        except click.ClickException as exc:
+            click.echo(f"ftcekf: error: {exc.format_message()}", err=True)
+            return exc.exit_code
+        except click.Abort:
+            click.echo("Aborted!", err=True)
+            return 1
+        except SystemExit as exc:
+            return exc.code
+        return rv if isinstance(rv, int) else 0
 
     def invoke(self, ctx):
         try:
@@ -112,6 +134,18 @@ class _Group(click.Group):
 @click.version_option(package_name="ftcekf-cosim")
 def main():
     """Fault-tolerant EKF attitude estimation for a quadrotor as FMI 2.0 FMUs."""
+
+
+#: Help of every --fmu-dir option (and of `build --out`).
+FMU_DIR_HELP = ("Folder of the FMUs, built there first if missing or stale [default: fmus/ of the "
+                "project's checkout when run inside it, else fmus/VERSION in the per-user cache that "
+                "`ftcekf clean` empties: $FTCEKF_CACHE_DIR, else $XDG_CACHE_HOME/ftcekf, else ~/.cache/ftcekf].")
+
+
+def fmu_dir_of(value) -> Path:
+    """The --fmu-dir given, else :func:`cosim.fmi.build.default_fmu_dir`."""
+    from cosim.fmi.build import default_fmu_dir
+    return Path(value) if value else default_fmu_dir()
 
 
 def overrides(stop_time, seed):
@@ -136,10 +170,25 @@ def print_summary(s: dict, out_dir) -> None:
         if v["roll"] is not None:
             click.echo(f"  RMSE {w:8s} roll {v['roll']:.3f}  pitch {v['pitch']:.3f}  "
                        f"yaw {v['yaw']:.3f}  magnitude {v['magnitude']:.3f} deg")
-    if s.get("detection_time_s") is not None:
-        click.echo(f"  fault declared at t = {s['detection_time_s']:.2f} s")
-    events = sorted([(e["time_s"], 0, e) for e in s.get("faults_declared") or ()]
+    for a in s.get("rmse_after_faults_deg") or ():
+        if a.get("roll") is not None:
+            part = f" (to t = {a['partial_to_s']:g} s)" if a.get("partial_to_s") is not None else ""
+            click.echo(f"  RMSE {a['window']} after {a['sensor']} {a['mode']}{part}: roll {a['roll']:.3f}  "
+                       f"pitch {a['pitch']:.3f}  yaw {a['yaw']:.3f}  magnitude {a['magnitude']:.3f} deg")
+    for sensor, f in (s.get("false_alarms") or {}).items():
+        if f["count"]:
+            click.echo(f"  false alarm: {sensor} declared {f['count']} time(s) without its fault, first at "
+                       f"t = {f['first_time_s']:.2f} s (test: {f['test']})")
+    det = s.get("detection_time_s")
+    declared = s.get("faults_declared") or ()
+    # the gyro detector's declaration is printed once: as the gyro's event when it is one
+    if det is not None and not any(e["sensor"] == "gyro" and abs(e["time_s"] - det) < 1e-9 for e in declared):
+        click.echo(f"  fault declared at t = {det:.2f} s")
+    events = sorted([(e["time_s"], 0, e) for e in declared]
                     + [(e["time_s"], 1, e) for e in s.get("faults_cleared") or ()], key=lambda x: x[:2])
     for t, cleared, e in events:
-        what = "cleared (re-admitted)" if cleared else "declared faulty"
-        click.echo(f"  {e['sensor']} {what} at t = {t:.2f} s (test: {e['test'] or 'n/a'})")
+        if cleared:
+            by = f"; declared by {e['declared_by']}" if e.get("declared_by") else ""
+            click.echo(f"  {e['sensor']} cleared (re-admitted) at t = {t:.2f} s (test: {e['test'] or 'n/a'}{by})")
+        else:
+            click.echo(f"  {e['sensor']} declared faulty at t = {t:.2f} s (test: {e['test'] or 'n/a'})")

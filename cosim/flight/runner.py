@@ -48,7 +48,7 @@ DEFAULT_FMU_DIR = Path("fmus")
 
 def ensure_fmus(fmu_dir: Path = DEFAULT_FMU_DIR, echo: Optional[Callable[[str], None]] = None) -> list[Path]:
     """Build the FMUs that are missing or older than their sources."""
-    return build_all(Path(fmu_dir), progress=(lambda n: echo(f"built {n}.fmu")) if echo else None)
+    return build_all(Path(fmu_dir), progress=(lambda n: echo(f"built {Path(fmu_dir) / n}.fmu")) if echo else None)
 
 
 def system_for(scn: Scenario, system: SystemDescription | None = None) -> SystemDescription:
@@ -90,7 +90,8 @@ def run_scenario(scn: Scenario, out_dir: Path, fmu_dir: Path = DEFAULT_FMU_DIR,
                 state["last"] = k
     elif callable(progress):
         cb = progress
-    sink = ResultsSink(out_dir, scn.fault_time_s, fsync=fsync, writer=writer)
+    faults = [[f.sensor, f.mode, float(f.time_s)] for f in scn.faults if f.sensor != "none"]
+    sink = ResultsSink(out_dir, scn.fault_time_s, fsync=fsync, writer=writer, faults=faults)
     t0 = time.perf_counter()
     try:
         res: RunResult = run_system(sysd, fmu_dir, MasterConfig(scn.stop_time_s, scn.step_size_s,
