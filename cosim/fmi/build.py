@@ -119,12 +119,23 @@ def fmu_path(name: str, out_dir: Path) -> Path:
 
 
 def is_stale(name: str, out_dir: Path) -> bool:
-    """True if the FMU is missing or older than any of its sources."""
+    """True if the FMU is missing, older than any of its sources, or built from other sources
+    (its bundled package is not ``ftcekf_<fmu>_<digest>`` of today's: an FMU another version of
+    the project built into the same folder is newer than these sources but not theirs)."""
     fmu = fmu_path(name, out_dir)
     if not fmu.exists():
         return True
     mtime = fmu.stat().st_mtime
-    return any(f.stat().st_mtime > mtime for f in source_files(FMU_SPECS[name]))
+    spec = FMU_SPECS[name]
+    if any(f.stat().st_mtime > mtime for f in source_files(spec)):
+        return True
+    import zipfile
+    marker = f"resources/ftcekf_{name.lower()}_{source_digest(spec)[:10]}/__init__.py"
+    try:
+        with zipfile.ZipFile(fmu) as z:
+            return marker not in z.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return True
 
 
 def build_fmu(name: str, out_dir: Path) -> Path:
