@@ -25,8 +25,8 @@ def test_an_fmu_of_other_sources_is_stale_even_when_newer(fmu_dir, tmp_path):
         for item in src.infolist():
             name = item.filename
             if name.startswith("resources/ftcekf_ftcekf_"):
-                head, rest = name[len("resources/"):].split("/", 1)
-                name = f"resources/ftcekf_ftcekf_0000000000/{rest}"
+                _head, sep, rest = name[len("resources/"):].partition("/")
+                name = f"resources/ftcekf_ftcekf_0000000000{sep}{rest}"
             dst.writestr(name, src.read(item))
     future = time.time() + 3600
     os.utime(other / "FTCEKF.fmu", (future, future))
