@@ -101,13 +101,22 @@ def test_static_log_is_sensors_fmu_output(tmp_path):
 
 
 def test_toml_maps_onto_the_fmu_parameters(tmp_path, short_cal):
-    toml_path, png = write_calibration(short_cal, tmp_path / "cal.toml")
+    toml_path, png = write_calibration(short_cal, tmp_path / "cal.toml", "paper")
     assert png.exists() and png.stat().st_size > 10000
     tables = read_params_file(toml_path)
     assert set(tables) == {"Sensors", "FTCEKF"}
-    assert set(tables["FTCEKF"]) == {"r_preset", "R1", "R2", "R3", "R4"}
+    assert set(tables["FTCEKF"]) == {"r_preset", "R1", "R2", "R3", "R4", "lsb_gyro_rad_s", "noise_std_gyro_rad_s",
+                                     "lsb_mag_uT", "noise_std_mag_uT"}
     assert tables["FTCEKF"]["r_preset"] == "custom"          # R1..R4 are flown, never ignored
     sp = tables["Sensors"]
+    # the stuck checks get the calibrated quantization and white noise
+    assert tables["FTCEKF"]["lsb_gyro_rad_s"] == sp["gyro_lsb_rad_s"]
+    assert tables["FTCEKF"]["noise_std_mag_uT"] == sp["sigma_mag_uT"]
+    # for the robust preset (the default), R leaves out the biases its bias states estimate
+    robust = read_params_file(write_calibration(short_cal, tmp_path / "robust.toml")[0])["FTCEKF"]
+    assert robust["R2"] == pytest.approx(sp["sigma_gyro_rad_s"] ** 2 + sp["gyro_lsb_rad_s"] ** 2 / 12.0, rel=1e-12)
+    assert robust["R1"] == pytest.approx(sp["sigma_mag_uT"] ** 2 + sp["mag_lsb_uT"] ** 2 / 12.0, rel=1e-12)
+    assert 'estimator_preset = "robust"' in (tmp_path / "robust.toml").read_text()
     assert sp["sigma_gyro_rad_s"] ** 2 == pytest.approx(N_GIVEN ** 2 / DT, rel=0.06)
     # R2 = white + quantization + the biases the 12-state filter sees as noise (matched_r's rule,
     # written out here again)

@@ -136,9 +136,17 @@ def test_schema_names_are_keys_and_old_spellings_read_with_a_note():
 
 
 # ------------------------------------------------------------------ scenarios
-def test_scenario_preset_reaches_the_fmu():
+def test_scenario_preset_reaches_the_fmu(tmp_path):
     assert load_scenario("paper-s2").fmu_parameters()["FTCEKF"]["preset"] == "paper"
-    realistic = load_scenario("paper-s2", {"noise_profile": "realistic"})
+    # the built-in scenarios name the paper preset, also with the gyro-trusting custom gyro
+    assert load_scenario("gyro-trust-s1").resolved_estimator_preset == "paper"
+    # a file based on them flies auto unless it names a preset
+    f = tmp_path / "mine.toml"
+    f.write_text('noise_profile = "realistic"\n')
+    assert load_scenario(str(f)).resolved_estimator_preset == "robust"
+    f.write_text('noise_profile = "paper"\n')
+    assert load_scenario(str(f)).resolved_estimator_preset == "paper"
+    realistic = load_scenario("paper-s2", {"noise_profile": "realistic", "estimator_preset": "auto"})
     assert realistic.resolved_estimator_preset == "robust"
     assert realistic.fmu_parameters()["FTCEKF"]["preset"] == "robust"
     forced = load_scenario("paper-s2", {"noise_profile": "realistic", "estimator_preset": "paper"})
@@ -148,7 +156,7 @@ def test_scenario_preset_reaches_the_fmu():
 
 
 def test_scenario_airframe_is_known_to_the_robust_estimator_and_the_smc():
-    s = load_scenario("paper-s2", {"noise_profile": "realistic", "airframe": "recommended"})
+    s = load_scenario("paper-s2", {"noise_profile": "realistic", "airframe": "recommended", "estimator_preset": "auto"})
     p = s.fmu_parameters()
     assert p["Quadrotor"]["rotor_drag_kd"] == 1.19e-4 and p["SMC"]["motor_lag"] == 0.02
     assert p["FTCEKF"]["process_rotor_drag_kd"] == 1.19e-4
@@ -162,12 +170,12 @@ def test_scenario_airframe_is_known_to_the_robust_estimator_and_the_smc():
 def test_scenario_robust_estimator_is_spec_104s():
     run = parse_spec(tomllib.loads(SPEC_104)).expand(1)[0]
     a = run.params.scenario().fmu_parameters()["FTCEKF"]
-    b = load_scenario("paper-s2", {"noise_profile": "realistic", "airframe": "recommended"}).fmu_parameters()["FTCEKF"]
+    b = load_scenario("paper-s2", {"noise_profile": "realistic", "airframe": "recommended", "estimator_preset": "auto"}).fmu_parameters()["FTCEKF"]
     assert fingerprint(make(**{**a, "preset": "paper"})) == fingerprint(make(**b))
 
 
 def test_jacobi_robust_latency_is_the_receivers_plus_one_period():
-    s = load_scenario("paper-s2", {"noise_profile": "realistic", "algorithm": "jacobi"})
+    s = load_scenario("paper-s2", {"noise_profile": "realistic", "algorithm": "jacobi", "estimator_preset": "auto"})
     est = s.fmu_parameters()["FTCEKF"]
     j = JACOBI_LATENCY_STEPS
     assert (est["latency_imu_steps"], est["latency_gps_steps"]) == (j, j + 10)
@@ -176,7 +184,7 @@ def test_jacobi_robust_latency_is_the_receivers_plus_one_period():
 
 
 def test_scenario_lists_what_differs_from_its_preset():
-    s = load_scenario("paper-s2", {"noise_profile": "realistic",
+    s = load_scenario("paper-s2", {"noise_profile": "realistic", "estimator_preset": "auto",
                                    "parameters": {"FTCEKF": {"window_gps_pos": 3, "noise_profile": "realistic"}}})
     assert s.preset_overrides() == {"window_gps_pos": 3}
     assert load_scenario("cekf2-rate-s2").preset_overrides() == {"Q2_cekf2": 6.72e-9}
@@ -270,3 +278,11 @@ def test_campaign_keys_owned_elsewhere_name_their_key():
         parse_spec({"campaign": {"name": "t"}, "fixed": {**_SMALL, "noise_profile": "realistic"}})
     with pytest.raises(SpecError, match="history_s = 'x', expected a real"):
         parse_spec({"campaign": {"name": "t"}, "fixed": {**_SMALL, "history_s": "x"}})
+
+
+def test_campaign_report_names_the_preset_and_what_the_spec_sets_over_it():
+    from cosim.studies.campaign.report import _preset_lines
+    line = _preset_lines({"fixed": {"estimator_preset": "robust", "nis_gross_factor": 5.0, "noise": "realistic"}})[0]
+    assert "`robust`" in line and "`nis_gross_factor` = 5.0" in line and "noise" not in line
+    assert "`paper` (the default" in _preset_lines({"fixed": {}})[0]
+    assert "grid `paper`, `robust`" in _preset_lines({"grid": {"estimator_preset": ["paper", "robust"]}})[0]

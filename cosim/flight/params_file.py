@@ -90,12 +90,27 @@ def read_params_file(path) -> dict[str, dict]:
     return out
 
 
+def file_preset(path) -> str | None:
+    """The estimator preset a parameter file completes (``[meta] estimator_preset``, as
+    ``ftcekf calibrate`` writes it), None if it names none."""
+    meta = read_toml(Path(path), "params file", ScenarioError).get("meta", {})
+    preset = meta.get("estimator_preset") if isinstance(meta, dict) else None
+    if preset is not None and preset not in ("auto", "paper", "robust"):
+        raise ScenarioError(f"params file {path}: [meta] estimator_preset = {preset!r}, allowed: auto, paper, robust")
+    return preset
+
+
 def apply_params(scn: Scenario, path) -> Scenario:
-    """The scenario with the parameter file's tables merged into its ``[parameters]``
-    (``path`` None: the scenario unchanged)."""
+    """The scenario with the parameter file's tables merged into its ``[parameters]``, flown
+    with the estimator preset the file completes if it names one (a calibration of real sensors
+    completes ``robust``; ``path`` None: the scenario unchanged)."""
     if path is None:
         return scn
-    return _merge(scn, {"parameters": read_params_file(path)}, f"params file {path}")
+    changes: dict = {"parameters": read_params_file(path)}
+    preset = file_preset(path)
+    if preset is not None:
+        changes["estimator_preset"] = preset
+    return _merge(scn, changes, f"params file {path}")
 
 
 def estimator_params(path) -> dict:

@@ -322,6 +322,10 @@ BUILTIN: dict[str, Scenario] = {
         feedback="truth", fault=FaultConfig(sensor="none", mode="none")),
 }
 
+# The paper's scenarios and their variants fly the paper preset whatever their sensors (the
+# gyro-trusting ones give Sensors.fmu a custom gyro, which auto would fly robust)
+BUILTIN = {name: replace(scn, estimator_preset="paper") for name, scn in BUILTIN.items()}
+
 _SCALAR_KEYS = {f.name: f.type for f in fields(Scenario) if f.name not in ("fault", "extra_faults", "parameters")}
 _FAULT_KEYS = {f.name for f in fields(FaultConfig)}
 
@@ -383,6 +387,9 @@ def load_scenario(spec: str, overrides: dict | None = None) -> Scenario:
             raise ScenarioError(f"scenario file {spec}: base = {base_name!r} is not a built-in scenario "
                                 f"({', '.join(BUILTIN)})")
         raw.setdefault("name", p.stem)
+        # the built-in scenarios name the paper preset (the paper's flights); a file flies its own
+        # sensors and vehicle: auto unless it names one
+        raw.setdefault("estimator_preset", "auto")
         scn = _merge(BUILTIN[base_name], raw, f"scenario file {spec}")
     else:
         raise ScenarioError(f"unknown scenario {spec!r}: use one of {', '.join(BUILTIN)} or a .toml file")

@@ -716,14 +716,16 @@ def _settings_table(runs: dict, meta: dict) -> list[str]:
     L = ["Q, R and detector settings as flown (FTCEKF.fmu defaults under each scenario's settings and "
          "parameter overrides" + (f", the tuned file {meta['tuned']} included" if meta.get("tuned") else "")
          + "; Q1..Q4 per step in rad^2, (rad/s)^2, m^2, (m/s)^2; R1..R4 in uT^2, (rad/s)^2, m^2, (m/s)^2):", "",
-         "| Run | Q preset | Q1, Q2, Q3, Q4 | R1, R2, R3, R4 | detector | monitored sensors |",
-         "|---|---|---|---|---|---|"]
+         "| Run | estimator preset | Q preset | Q1, Q2, Q3, Q4 | R1, R2, R3, R4 | detector | monitored sensors |",
+         "|---|---|---|---|---|---|---|"]
     for name, (_, s) in runs.items():
         f = flown_settings(s)
         det = f"{f['detector_mode']}: " + ", ".join(f"{k} {v:g}" if isinstance(v, (int, float)) and
                                                     not isinstance(v, bool) else f"{k} {v}"
                                                     for k, v in f["detector"].items())
-        L.append(f"| {name} | {f['q_preset']} | {', '.join(f'{v:.3g}' for v in f['Q'])} | "
+        over = s.get("estimator_preset_overrides") or {}
+        preset = s.get("estimator_preset", "paper") + (" + " + ", ".join(over) if over else "")
+        L.append(f"| {name} | {preset} | {f['q_preset']} | {', '.join(f'{v:.3g}' for v in f['Q'])} | "
                  f"{', '.join(f'{v:g}' for v in f['R'])} | {det} | {', '.join(f['monitored'])} |")
     return L
 

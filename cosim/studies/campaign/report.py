@@ -362,6 +362,25 @@ def _targets(sf: list[dict]) -> list[str]:
     return L
 
 
+def _preset_lines(spec: dict) -> list[str]:
+    """The estimator preset(s) the spec names and the estimator keys it sets over them."""
+    from cosim.studies.campaign.presets import ALIASES, DEFAULT_PRESET, OLD_KEYS, PRESET_KEY
+    from estimator_fmu.options import BY_NAME
+    named = []
+    fixed = spec.get("fixed", {}) or {}
+    if PRESET_KEY in fixed:
+        named.append(f"`{fixed[PRESET_KEY]}`")
+    if PRESET_KEY in (spec.get("grid", {}) or {}):
+        named.append("grid " + ", ".join(f"`{v}`" for v in spec["grid"][PRESET_KEY]))
+    for c in spec.get("case", []) or []:
+        if PRESET_KEY in c:
+            named.append(f"`{c[PRESET_KEY]}` ({c.get('label', 'case')})")
+    preset = "; ".join(named) if named else f"`{DEFAULT_PRESET}` (the default: the keys the spec states)"
+    keys = [k for k in fixed if k != PRESET_KEY and (k in BY_NAME or k in ALIASES or k in OLD_KEYS)]
+    over = f"; estimator keys the spec sets over it: {', '.join(f'`{k}` = {fixed[k]!r}' for k in keys)}" if keys else ""
+    return [f"Estimator preset: {preset}{over} (docs/estimator-fmu.md lists each preset's entries).", ""]
+
+
 def write_report(out_dir: Path, echo: Optional[Callable[[str], None]] = None) -> Path:
     """Rebuild the table, compute the statistics and write report.md, summary.json and the figures."""
     out_dir = Path(out_dir)
@@ -393,6 +412,7 @@ def write_report(out_dir: Path, echo: Optional[Callable[[str], None]] = None) ->
          "(cosim.flight.coreloop.simulate, the FMUs' core code); CEKF1 and CEKF2 are the two filters of the "
          "FTCEKF running on the same flight (the controller flies on the FTCEKF output), so their columns "
          "show each filter alone on identical data.", ""]
+    L += _preset_lines(man.get("spec") or {})
     if n:
         wt = S.describe(cols["wall_time_s"])
         L += [f"Wall time per run: mean {_f(wt['mean'], '{:.2f}')} s, median {_f(wt['median'], '{:.2f}')} s "
