@@ -237,6 +237,7 @@ class CEKF(AugmentedProcessMixin, AirframeProcessMixin, MeasurementUpdateMixin, 
         Phi = self._Phi
         if dt_s != self._phi_dt:
             self._set_phi_constants(dt_s)
+        d_tau = None
         try:
             ob = model.omega_bar(u1, u2, u3, u4)
             if self._kt is not None:      # the input applied at the step's start (before the lag moves it)
@@ -255,12 +256,8 @@ class CEKF(AugmentedProcessMixin, AirframeProcessMixin, MeasurementUpdateMixin, 
         except (ValueError, OverflowError):     # math.cos(inf) etc.: the estimate has diverged
             self.healthy = False
             return
-        if self._kf is not None:
-            s = self._force_gain(s0, list(s), dt_s)
-        if self._additive:
-            s = self._disturb(list(s), dt_s)
-        if self._kt is not None:
-            s = self._torque_gain(list(s), d_tau, dt_s)
+        for term in self._terms:              # the augmented process terms (built at construction)
+            s = term(s0, s, d_tau, dt_s)
         x[:] = s
         if not -math.pi <= s[2] < math.pi:    # wrap psi only when it leaves [-pi, pi): no round-off otherwise
             x[2] = wrap_angle(s[2])

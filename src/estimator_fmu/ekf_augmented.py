@@ -65,6 +65,10 @@ class AugmentedProcessMixin:
             # (constant in the paper's Phi) and its own column in rows 6, 7, 9, 10
             self._drag_flat = np.array([9 * n + 9, 10 * n + 10, 6 * n + 9, 7 * n + 10,
                                         9 * n + c, 10 * n + c, 6 * n + c, 7 * n + c], dtype=np.intp)
+        #: the terms added to the RK4 step, in their order (force gain, disturbance and drag,
+        #: torque gains): each ``term(s0, s, drive, dt_s)`` returns the new state (12 floats)
+        self._terms = tuple(t for t, on in ((self._force_gain, kf is not None), (self._disturb, self._additive),
+                                            (self._torque_gain, kt is not None)) if on)
 
     def _put_drag_phi(self, vx: float, vy: float, dt_s: float) -> None:
         """Phi entries of the drag term -c_d (vx, vy) (exact derivatives of :meth:`_disturb`'s)."""
@@ -74,10 +78,12 @@ class AugmentedProcessMixin:
         self._Phi.put(self._drag_flat, (b[0] - dt_s * c, b[1] - dt_s * c, b[2] - h2 * c, b[3] - h2 * c,
                                         -dt_s * vx, -dt_s * vy, -h2 * vx, -h2 * vy))
 
-    def _disturb(self, s: list, dt_s: float) -> list:
-        """The disturbance states' constant accelerations over the step, added to the RK4
-        result ``s`` (12 floats): (Ts^2 / 2 d, Ts d) on (eta, eta_dot) and (q, xi); the drag
-        state's acceleration -c_d (vx, vy, 0) at the step's start velocity likewise."""
+    def _disturb(self, s0: list, s, drive, dt_s: float) -> list:
+        """The disturbance states' constant accelerations over the step, added to (a copy of)
+        the RK4 result ``s`` (12 floats): (Ts^2 / 2 d, Ts d) on (eta, eta_dot) and (q, xi); the
+        drag state's acceleration -c_d (vx, vy, 0) at the step's start velocity likewise
+        (``s0``, ``drive``: unused, the terms' common signature)."""
+        s = list(s)
         xs = self._x.tolist()
         h2 = 0.5 * dt_s * dt_s
         for d, r in ((self._d_eta, 0), (self._d_xi, 6)):
@@ -104,12 +110,14 @@ class AugmentedProcessMixin:
               s[8] - s0[8] - s0[11] * dt_s + 0.5 * g * dt_s * dt_s)
         return dp, dv
 
-    def _force_gain(self, s0: list, s: list, dt_s: float) -> list:
-        """The force-gain state's share of the step, added to the model's RK4 result ``s``: k_F
+    def _force_gain(self, s0: list, s, drive, dt_s: float) -> list:
+        """The force-gain state's share of the step, added to (a copy of) the model's RK4 result
+        ``s`` (``drive``: unused, the terms' common signature): k_F
         times the forces' increments (:meth:`_force_increments`; eqs. (2), (4) with every force
         per unit mass times 1 + k_F, to first order in the step); in Phi, k_F's column is those
         increments and the acceleration rows' model entries are scaled by 1 + k_F (kept aside
         and put back after P_bar, :meth:`predict`: some of them are constant entries)."""
+        s = list(s)
         k = self._x.item(self._kf)
         col = self._add_force_gain(k, s0, s, dt_s)
         Phi = self._Phi
@@ -147,14 +155,16 @@ class AugmentedProcessMixin:
                  a8 * r * r + b3 * u[3]),                        # eq. (1), yaw
                 (p, q, r, ob))
 
-    def _torque_gain(self, s: list, drive: tuple, dt_s: float) -> list:
-        """The torque-gain states' share of the step, added to the RK4 result ``s`` (12 floats):
+    def _torque_gain(self, s0: list, s, drive: tuple, dt_s: float) -> list:
+        """The torque-gain states' share of the step, added to (a copy of) the RK4 result ``s``
+        (12 floats; ``s0``: unused, the terms' common signature):
         the angular acceleration k_tau * d (``drive`` = :meth:`_torque_drive` at the input
         applied at the step's start), held over the step, as (Ts^2 / 2 a, Ts a) on (eta,
         eta_dot); and its exact derivatives in Phi's k_tau columns (with
         :attr:`torque_gain_all_terms` also in the rates' columns, since d then depends on the
         rates: the angle rows' constant Ts I entries from their cached value each step, the
         rate rows' on top of the model's Jacobian just put)."""
+        s = list(s)
         d, dd = drive
         kt = self._kt
         k = self._x[kt:kt + 3].tolist()
