@@ -38,14 +38,17 @@ from estimator_fmu.ftcekf_history import HistoryMixin
 from estimator_fmu.ftcekf_isolation import ISOLATION_MARGIN, IsolationMixin
 from estimator_fmu.ftcekf_outputs import SENSOR_BITS, OutputsMixin
 from estimator_fmu.ftcekf_schedules import HELD_BLOCKS, ScheduleMixin
-from estimator_fmu.ftcekf_sensors import _GYRO_REASON_TEST, _NON_GYRO, _WINDOW_CODES, SensorTestsMixin
+from estimator_fmu.ftcekf_sensors import _NON_GYRO, _WINDOW_CODES, SensorTestsMixin
+from estimator_fmu.ftcekf_gyro import _GYRO_REASON_TEST, GyroMixin
+from estimator_fmu.ftcekf_mag import MagMixin
+from estimator_fmu.ftcekf_gps import GpsMixin
 from estimator_fmu.ftcekf_state import STATE_VERSION, StateMixin
 
 __all__ = ["FTCEKF", "HANDOVER_REASONS", "HELD_BLOCKS", "ISOLATION_MARGIN", "SENSOR_BITS", "STATE_VERSION",
            "_GYRO_REASON_TEST", "_NON_GYRO", "_WINDOW_CODES"]
 
 
-class FTCEKF(SensorTestsMixin, HistoryMixin, IsolationMixin, HandoverMixin, ScheduleMixin, OutputsMixin,
+class FTCEKF(SensorTestsMixin, GyroMixin, MagMixin, GpsMixin, HistoryMixin, IsolationMixin, HandoverMixin, ScheduleMixin, OutputsMixin,
              StateMixin):
     """Fault-tolerant attitude/state estimator of the paper.
 
@@ -91,7 +94,8 @@ class FTCEKF(SensorTestsMixin, HistoryMixin, IsolationMixin, HandoverMixin, Sche
     it ever becomes non-finite.
 
     The concerns are one module each (as ArduPilot's NavEKF3 spreads its core over a file
-    per fusion concern): the per-sensor test wiring (estimator_fmu.ftcekf_sensors), history
+    per fusion concern): the per-sensor test wiring (estimator_fmu.ftcekf_sensors) and each
+    aiding sensor's own part (ftcekf_gyro, ftcekf_mag, ftcekf_gps), history
     and replay (ftcekf_history), leave-one-out isolation (ftcekf_isolation), the hand-over
     policies (ftcekf_handover), the time schedules (ftcekf_schedules), the outputs
     (ftcekf_outputs) and the state save/restore (ftcekf_state); this module holds the

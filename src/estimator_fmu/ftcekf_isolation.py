@@ -29,15 +29,7 @@ class IsolationMixin:
         soft = [s for s in declared if mons[s].test_code in _WINDOW_CODES]
         if soft:
             declared = [s for s in declared if s not in soft] + self._isolate(soft)
-        if (self.fault_tolerance.keep_last_attitude and "mag" in declared and mons["gyro"].fault
-                and mons["mag"].test_code in _WINDOW_CODES and self._mag_plausible(z_mag)):
-            # the magnetometer is the last attitude sensor once the gyro is out: without it
-            # the heading is unobservable and the tilt rests on the GPS alone; a windowed
-            # test (a statistic) does not exclude one that still reads a field of the
-            # Earth's strength (a dead one, zero or garbage, is excluded as before)
-            mons["mag"].withdraw()
-            declared = [s for s in declared if s != "mag"]
-            self._event("kept", "mag", t_k, "last attitude sensor")
+        declared = self._keep_last_attitude(declared, t_k, z_mag)     # the magnetometer's own check
         if declared:
             for sname in declared:
                 self._event("declared", sname, t_k, FAULT_TESTS[mons[sname].test_code])

@@ -1,8 +1,7 @@
-"""FTCEKF's per-sensor test wiring: the gyro detector (and the passive monitor) on CEKF1's
-gyro innovation, the fault tests of the magnetometer, GPS position and GPS velocity on the
-active filter's innovation (the plan of the tests each step, the NIS of a sensor a filter
-does not use), the axes of the excluded sensors, and the dead-reckoning process noise while
-GPS is excluded.  A part of :class:`estimator_fmu.ftcekf.FTCEKF` (see
+"""FTCEKF's per-sensor test wiring: the monitors of every sensor, the fault tests of the
+magnetometer, GPS position and GPS velocity on the active filter's innovation (the plan of the
+tests each step, the NIS of a sensor a filter does not use) and the axes of the excluded
+sensors; what is one sensor's own is in its module (ftcekf_gyro, ftcekf_mag, ftcekf_gps).  A part of :class:`estimator_fmu.ftcekf.FTCEKF` (see
 estimator_fmu.ftcekf_history)."""
 from __future__ import annotations
 
@@ -10,15 +9,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from estimator_fmu.config import (MONITORED_SENSORS, DetectorConfig, FaultToleranceConfig, SensorTestConfig,
-                                  resolve_profile_tests)
+from estimator_fmu.config import MONITORED_SENSORS, DetectorConfig, FaultToleranceConfig, resolve_profile_tests
 from estimator_fmu.ekf import CEKF
 from estimator_fmu.measurement import CHANNEL_OFFSET, MeasurementStack
 from estimator_fmu.monitor import TEST_CODE, SensorMonitor, nis3_flat
 
-#: Gyro detector reason (detector.py) -> FAULT_TESTS name.
-_GYRO_REASON_TEST = {"nis_upper": "nis_upper", "nis_lower": "nis_lower", "stuck": "stuck", "nan": "nonfinite",
-                     "nis_undefined": "undefined", "likelihood": "likelihood"}
 _NON_GYRO = ("mag", "gps_pos", "gps_vel")
 #: codes of the windowed tests, whose declaration is confirmed by leave-one-out replays
 _WINDOW_CODES = (TEST_CODE["nis_upper"], TEST_CODE["nis_lower"])
@@ -44,15 +39,7 @@ class SensorTestsMixin:
         arm = detector.arming_delay_s
         self.monitors: dict[str, SensorMonitor] = {
             s: SensorMonitor(s, getattr(ft, s), arm) for s in _NON_GYRO}
-        # the gyro's declaration is the detector's; this monitor only re-admits it (tests against CEKF2)
-        # (plain chi-square quantiles: its NIS is against CEKF2, which the detector's
-        # calibration on CEKF1 does not describe)
-        gcfg = SensorTestConfig(window=detector.window, pfa_upper=detector.pfa_upper,
-                                pfa_lower=detector.pfa_lower, stuck_count=detector.stuck_count,
-                                persistence=detector.persistence, readmit_s=ft.gyro_readmit_s,
-                                lsb=detector.lsb, noise_std=detector.noise_std, stuck_pfa=detector.stuck_pfa,
-                                calibration_s=0.0, saturation=detector.saturation)
-        self.monitors["gyro"] = SensorMonitor("gyro", gcfg, arm)
+        self.monitors["gyro"] = self._gyro_monitor(detector, ft, arm)
         self._enabled = {s: getattr(ft, s).enabled for s in _NON_GYRO}
         self._gyro_on = ft.gyro
         # one-sensor measurement stacks: the NIS of a sensor a filter does not use
@@ -103,36 +90,6 @@ class SensorTestsMixin:
             self._plan[key] = tuple((s, self.monitors[s], boff[s], f.stack.offset[s], _NON_GYRO.index(s),
                                      s in self.excluded) for s in _NON_GYRO if self._enabled[s])
 
-    def _gyro_detectors(self, t_k: float, z_gyro) -> None:
-        """The gyro detector (and the passive monitor) on CEKF1's gyro innovation and S
-        (eq. (45)), after its linearization and before its update."""
-        f1, g = self.cekf1, self._gyro
-        nu_g, S_g = f1.nu.tolist()[g], f1.S[g, g].tolist()
-        h_g = f1.h.tolist()[g] if self._need_h_gyro else None
-        self.detector.step(t_k, z_gyro, nu_g, S_g, h_g)
-        if self._onset_lb:
-            det = self.detector
-            cal = det.calibration
-            # (NaN: not quiet); until its calibration has ended the healthy mean is not known,
-            # and the look-back is the plain one
-            if det.statistic <= det.healthy_mean or (cal is not None and not cal.done):
-                self._gyro_quiet_k = self._k
-        if self.monitor is not None:
-            self.monitor.step(t_k, z_gyro, nu_g, S_g, h_g)      # passive: never switches
-
-    def _mag_plausible(self, z_mag) -> bool:
-        """The reading's norm is within 0.5 .. 1.5 x the Earth field's the filter assumes."""
-        try:
-            n2 = sum(float(v) * float(v) for v in z_mag)
-        except (TypeError, ValueError):
-            return False
-        e2 = sum(v * v for v in self._m_e)
-        return 0.25 * e2 <= n2 <= 2.25 * e2
-
-    def _gyro_test(self) -> str:
-        r = self.detector.reason.split(",")[0] if self.detector.reason else ""
-        return _GYRO_REASON_TEST.get(r, r)
-
     def _event(self, event: str, sensor: str, t_s, test: str) -> None:
         self.events.append({"event": event, "sensor": sensor, "time_s": float(t_s), "test": test})
 
@@ -161,17 +118,3 @@ class SensorTestsMixin:
         self._keep = self._keep_mask()
         self._make_plan()
         self._set_process_noise()
-
-    def _set_process_noise(self) -> None:
-        """Q of both filters: the tuning's, plus dead-reckoning noise while GPS is excluded."""
-        ft = self.fault_tolerance
-        q1 = self.tuning.q_diag()
-        q2 = self.tuning.q_diag_cekf2(switched=self._q2_from_s is None)
-        for f, q in ((self.cekf1, q1), (self.cekf2, q2)):
-            if f is None:
-                continue
-            if "gps_pos" in self.excluded:
-                q[6:9] += ft.dr_q3
-                if "gps_vel" in self.excluded:
-                    q[9:12] += ft.dr_q4
-            f.set_process_noise(q)
