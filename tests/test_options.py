@@ -19,8 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from estimator_fmu.options import (BY_NAME, OPTIONS, PRESET_GROUPS, ROBUST_FIXED, START_VALUES,
-                                   options_markdown, preset_values, resolve_preset)
+from estimator_fmu.options import BY_NAME, OPTIONS, START_VALUES
+from estimator_fmu.presets import PRESET_GROUPS, ROBUST_FIXED, options_markdown, preset_values, resolve_preset
 from estimator_fmu.slave import FTCEKF
 from fmi_support.slave_base import SlaveError
 

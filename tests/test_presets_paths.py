@@ -22,9 +22,9 @@ import pytest
 from cosim.flight.scenarios import ScenarioError, load_scenario
 from cosim.studies.campaign.params import SpecError
 from cosim.studies.campaign.presets import canonical_key, covered_fmu_entries, preset_fill
-from cosim.studies.campaign.spec import load_spec, parse_spec
+from cosim.studies.campaign.spec import parse_spec
 from estimator_fmu.delay import JACOBI_LATENCY_STEPS
-from estimator_fmu.options import ROBUST_FIXED
+from estimator_fmu.presets import ROBUST_FIXED
 from test_options import fingerprint, make
 
 if sys.version_info >= (3, 11):

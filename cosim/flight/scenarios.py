@@ -55,7 +55,8 @@ from typing import Any
 
 from estimator_fmu.config import PROCESS_AIRFRAME, Q_PRESETS
 from estimator_fmu.delay import JACOBI_LATENCY_STEPS
-from estimator_fmu.options import PRESET_NAMES, gps_latency_steps, preset_overrides
+from estimator_fmu.options import PRESET_NAMES
+from estimator_fmu.presets import gps_latency_steps, preset_overrides
 from plant_fmu.airframe import NO_AIRFRAME, RECOMMENDED
 
 if sys.version_info >= (3, 11):

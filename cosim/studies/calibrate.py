@@ -315,7 +315,7 @@ class Calibration:
         paper preset's 12 states, none that the robust preset's gyro and magnetometer bias states
         estimate; no scale-factor term, a static log has no rate), and the quantization step and
         white noise of the stuck checks.  R3, R4 only with GPS readings in the log."""
-        from estimator_fmu.options import ROBUST_FIXED, resolve_preset
+        from estimator_fmu.presets import ROBUST_FIXED, resolve_preset
         robust = resolve_preset(preset) == "robust"
         r = matched_r(self.profile(), gyro_bias_states=robust and ROBUST_FIXED["gyro_bias_states"],
                       mag_bias_states=robust and ROBUST_FIXED["mag_bias_states"])

@@ -795,7 +795,7 @@ def variable_tables(fmu_path: str | Path) -> str:
     for v in md.modelVariables:
         if v.causality in ("input", "output"):
             lines.append(f"| `{v.name}` | {v.causality} | {v.type} | {_cell(v.unit)} | {_cell(v.description)} |")
-    from estimator_fmu.options import options_markdown
+    from estimator_fmu.presets import options_markdown
     lines += ["", "Parameters (causality parameter, variability fixed: set them before "
               "fmi2ExitInitializationMode), from the option schema (`estimator_fmu.options`): the start "
               "value is the `paper` preset; the `robust` column is that preset's entry, taken by every "

@@ -19,7 +19,8 @@ from estimator_fmu.config import MONITORED_SENSORS
 from estimator_fmu.ftcekf import HANDOVER_REASONS, SENSOR_BITS, FTCEKF as FTCEKFCore
 from estimator_fmu.build import BuildError, build_core
 from estimator_fmu.monitor import FAULT_TESTS
-from estimator_fmu.options import (OPTIONS, PRESET_NAMES, SENSOR_WORDS, START_VALUES, preset_values)
+from estimator_fmu.options import OPTIONS, PRESET_NAMES, SENSOR_WORDS, START_VALUES
+from estimator_fmu.presets import preset_values
 from estimator_fmu.states import BLOCKS
 
 #: upper bound on h / step_size_s (filter predictions in one doStep): a bound on the work per call

@@ -21,7 +21,8 @@ import sys
 from dataclasses import replace
 from typing import Any
 
-from estimator_fmu.options import BY_NAME, PRESET_NAMES, ROBUST_FIXED, gps_latency_steps
+from estimator_fmu.options import BY_NAME, PRESET_NAMES
+from estimator_fmu.presets import ROBUST_FIXED, gps_latency_steps
 
 #: the schema's (FTCEKF.fmu's) name -> the RunParams field that carries it
 ALIASES: dict[str, str] = {"nis_gross_factor": "ft_gross_factor", "window_gps_pos": "ft_window_gps_pos"}
