@@ -31,6 +31,11 @@ def test_an_fmu_of_other_sources_is_stale_even_when_newer(fmu_dir, tmp_path):
     future = time.time() + 3600
     os.utime(other / "FTCEKF.fmu", (future, future))
     assert is_stale("FTCEKF", other)
+    # an FMU that is not one of the project's builds is never overwritten (nothing of the user's lost)
+    with zipfile.ZipFile(other / "FTCEKF.fmu", "w") as z:
+        z.writestr("modelDescription.xml", "<fmiModelDescription/>")
+    os.utime(other / "FTCEKF.fmu", (future, future))
+    assert not is_stale("FTCEKF", other)
     (other / "FTCEKF.fmu").write_bytes(b"not a zip")
     os.utime(other / "FTCEKF.fmu", (future, future))
-    assert is_stale("FTCEKF", other)
+    assert not is_stale("FTCEKF", other)

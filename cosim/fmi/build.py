@@ -119,9 +119,9 @@ def fmu_path(name: str, out_dir: Path) -> Path:
 
 
 def is_stale(name: str, out_dir: Path) -> bool:
-    """True if the FMU is missing, older than any of its sources, or built from other sources
-    (its bundled package is not ``ftcekf_<fmu>_<digest>`` of today's: an FMU another version of
-    the project built into the same folder is newer than these sources but not theirs)."""
+    """True if the FMU is missing, older than any of its sources, or this project's build of other
+    sources (its bundled package is not ``ftcekf_<fmu>_<digest>`` of today's: an FMU another version
+    of the project built into the same folder is newer than these sources but not theirs)."""
     fmu = fmu_path(name, out_dir)
     if not fmu.exists():
         return True
@@ -130,12 +130,16 @@ def is_stale(name: str, out_dir: Path) -> bool:
     if any(f.stat().st_mtime > mtime for f in source_files(spec)):
         return True
     import zipfile
-    marker = f"resources/ftcekf_{name.lower()}_{source_digest(spec)[:10]}/__init__.py"
+    ours = f"resources/ftcekf_{name.lower()}_"
+    marker = f"{ours}{source_digest(spec)[:10]}/__init__.py"
     try:
         with zipfile.ZipFile(fmu) as z:
-            return marker not in z.namelist()
+            names = z.namelist()
     except (OSError, zipfile.BadZipFile):
-        return True
+        return False        # not an archive of ours: left as it is (its extraction reports what is wrong)
+    # one of this project's builds of other sources is rebuilt; an FMU that is not one of its
+    # builds (another tool's, a hand-made one) is never overwritten
+    return any(n.startswith(ours) for n in names) and marker not in names
 
 
 def build_fmu(name: str, out_dir: Path) -> Path:
